@@ -1,0 +1,269 @@
+"""Validated triangle meshes and the geometry computed on them.
+
+:class:`Mesh` checks its arrays in Rust before any geometry and raises
+:class:`~shapecorr_rs.errors.MeshError` listing every problem with its first vertex or face.
+Radii are given either relative to the geodesic diameter (``radius_unit="diameter"``, the
+default, as the GCNN papers state them) or in the mesh's own units (``"absolute"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import _native
+from .errors import MeshError, MeshIssue
+from .patch import PatchOperator
+
+RadiusUnit = Literal["diameter", "absolute"]
+
+
+def _as_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if f.size and not np.issubdtype(f.dtype, np.integer):
+        if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
+            raise ValueError(f"faces must hold integer vertex indices, got dtype {f.dtype}")
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape (F, 3) (triangles only), got {f.shape}")
+    return v, f
+
+
+def validate_mesh(vertices, faces) -> list[MeshIssue]:
+    """Every problem of a mesh, one :class:`MeshIssue` per kind; empty when clean.
+
+    vertices: (V, 3) float; faces: (F, 3) int. Boundaries and several components are listed
+    too, although :class:`Mesh` accepts boundaries by default.
+    """
+    v, f = _as_arrays(vertices, faces)
+    return [MeshIssue(*t) for t in _native.validate_mesh(v, f)]
+
+
+@dataclass(frozen=True)
+class RepairReport:
+    """What :func:`repair_mesh` changed. ``vertex_map``: (V_in,) new index or -1 if dropped."""
+
+    merged_vertices: int
+    dropped_degenerate_faces: int
+    dropped_duplicate_faces: int
+    dropped_unreferenced_vertices: int
+    vertex_map: np.ndarray
+
+    @property
+    def changed(self) -> bool:
+        return bool(
+            self.merged_vertices
+            or self.dropped_degenerate_faces
+            or self.dropped_duplicate_faces
+            or self.dropped_unreferenced_vertices
+        )
+
+
+def repair_mesh(vertices, faces, merge_tolerance: float = 0.0):
+    """The safe repairs, never applied implicitly: merge vertices closer than
+    ``merge_tolerance`` (mesh units; 0 merges identical coordinates only), drop degenerate
+    and duplicate faces, drop unreferenced vertices.
+
+    Returns ``(vertices (V', 3), faces (F', 3), RepairReport)``. Non-finite coordinates and
+    out-of-range indices raise :class:`MeshError`; non-manifold parts are left for the user.
+    """
+    v, f = _as_arrays(vertices, faces)
+    rv, rf, report = _native.repair_mesh(v, f, float(merge_tolerance))
+    return rv, rf, RepairReport(**report)
+
+
+def _csr(indptr, indices, values, n: int) -> sp.csr_array:
+    return sp.csr_array((values, indices, indptr), shape=(n, n))
+
+
+@dataclass(frozen=True)
+class GeodesicPolar:
+    """Geodesic polar coordinates of every disk.
+
+    dist: (V, V) csr_array, ``dist[i, j]`` the geodesic distance from i to j (mesh units)
+        for j in the disk of i; the centre itself is stored explicitly with 0.
+    angle: (V, V) csr_array with the same pattern, the polar angle of j around i in
+        [0, 2π), counter-clockwise along the face winding, from an arbitrary origin.
+    truncated: (T,) centres whose disk reached a boundary. empty: (E,) centres whose disk
+        holds only the centre.
+    """
+
+    dist: sp.csr_array
+    angle: sp.csr_array | None
+    radius: float
+    truncated: np.ndarray
+    empty: np.ndarray
+
+
+class Mesh:
+    """A validated, consistently oriented, edge-manifold triangle mesh.
+
+    vertices: (V, 3) float coordinates; faces: (F, 3) integer indices, counter-clockwise
+    seen from outside. Raises :class:`MeshError` for NaN/Inf coordinates, bad indices,
+    degenerate or duplicate faces, non-manifold edges or vertices, inconsistent orientation,
+    unreferenced vertices, and (unless allowed) boundaries or several components.
+    The arrays are copied and never modified.
+    """
+
+    def __init__(
+        self,
+        vertices,
+        faces,
+        *,
+        allow_boundary: bool = True,
+        allow_multiple_components: bool = False,
+    ):
+        v, f = _as_arrays(vertices, faces)
+        self._native = _native.Mesh(v, f, allow_boundary, allow_multiple_components)
+        v = v.copy()
+        f = f.copy()
+        v.flags.writeable = False
+        f.flags.writeable = False
+        self.vertices = v
+        self.faces = f
+        self._diameter: float | None = None
+
+    def __repr__(self) -> str:
+        return f"Mesh({self.n_vertices} vertices, {self.n_faces} faces)"
+
+    @property
+    def n_vertices(self) -> int:
+        return self._native.n_vertices
+
+    @property
+    def n_faces(self) -> int:
+        return self._native.n_faces
+
+    @property
+    def area(self) -> float:
+        """Total surface area (mesh units squared)."""
+        return self._native.area
+
+    @property
+    def mean_edge_length(self) -> float:
+        return self._native.mean_edge_length
+
+    @property
+    def boundary_vertices(self) -> np.ndarray:
+        """(B,) int64 vertices on a boundary edge."""
+        return self._native.boundary_vertices
+
+    def vertex_areas(self) -> np.ndarray:
+        """(V,) float64 barycentric vertex areas (a third of each incident face)."""
+        return self._native.vertex_areas()
+
+    def geodesic_diameter(self, samples: int = 10) -> float:
+        """Geodesic diameter (mesh units) from ``samples`` farthest-point samples, each
+        followed by full fast marching, as the GCNN toolbox estimates it. Cached."""
+        if self._diameter is None or samples != 10:
+            d = self._native.geodesic_diameter(int(samples))
+            if samples != 10:
+                return d
+            self._diameter = d
+        return self._diameter
+
+    def absolute_radius(self, radius: float, radius_unit: RadiusUnit = "diameter") -> float:
+        """A radius in mesh units from one relative to the geodesic diameter, or as given."""
+        if not np.isfinite(radius) or radius <= 0:
+            raise ValueError(f"radius must be positive and finite, got {radius}")
+        if radius_unit == "diameter":
+            return float(radius) * self.geodesic_diameter()
+        if radius_unit == "absolute":
+            return float(radius)
+        raise ValueError(f"radius_unit must be 'diameter' or 'absolute', got {radius_unit!r}")
+
+    def local_geodesics(
+        self, radius: float, radius_unit: RadiusUnit = "diameter", threads: int | None = None
+    ) -> sp.csr_array:
+        """(V, V) csr_array of fast-marching geodesic distances truncated at ``radius``.
+
+        Entry (i, j) is stored for every j within the radius of i, including i itself (0).
+        """
+        return self.geodesic_polar(radius, radius_unit, threads, angles=False).dist
+
+    def geodesic_polar(
+        self,
+        radius: float,
+        radius_unit: RadiusUnit = "diameter",
+        threads: int | None = None,
+        *,
+        angles: bool = True,
+    ) -> GeodesicPolar:
+        """Distances and polar angles of every geodesic disk (:class:`GeodesicPolar`)."""
+        r = self.absolute_radius(radius, radius_unit)
+        out = self._native.local_geodesics(r, angles, threads)
+        n = self.n_vertices
+        dist = _csr(out["indptr"], out["indices"], out["dist"], n)
+        angle = _csr(out["indptr"], out["indices"], out["angle"], n) if angles else None
+        return GeodesicPolar(dist, angle, r, out["truncated"], out["empty"])
+
+    def patch_operator(
+        self,
+        radius: float = 0.01,
+        radius_unit: RadiusUnit = "diameter",
+        *,
+        n_rho: int = 5,
+        n_theta: int = 16,
+        interpolation: Literal["soft", "barycentric"] = "soft",
+        sigma_rho: float = 1.0,
+        sigma_theta: float = 1.0,
+        prune: float = 0.01,
+        threads: int | None = None,
+    ) -> PatchOperator:
+        """The sparse patch operator of a geodesic CNN (:class:`PatchOperator`).
+
+        Rows i·Nρ·Nθ + r·Nθ + t (θ fastest), columns the V vertices; defaults as in the
+        original GCNN: 5 rings, 16 rays, radius 1 % of the geodesic diameter. ``soft``
+        weights are Gaussian in ρ (σ = ``sigma_rho`` ring spacings) and θ (σ =
+        ``sigma_theta`` ray spacings) times vertex area, pruned below ``prune`` of each row's
+        largest and normalised; ``barycentric`` takes three weights per bin centre from the
+        Delaunay triangulation of the polar chart.
+        """
+        r = self.absolute_radius(radius, radius_unit)
+        out = self._native.patch_operator(
+            r, n_rho, n_theta, interpolation, sigma_rho, sigma_theta, prune, threads
+        )
+        matrix = sp.csr_array((out["data"], out["indices"], out["indptr"]), shape=out["shape"])
+        return PatchOperator(
+            matrix=matrix,
+            n_rho=n_rho,
+            n_theta=n_theta,
+            radius=r,
+            interpolation=interpolation,
+            truncated=out["truncated"],
+            empty=out["empty"],
+            outside_bins=out["outside_bins"],
+        )
+
+    def shot(
+        self,
+        radius: float = 0.05,
+        radius_unit: RadiusUnit = "diameter",
+        *,
+        n_bins: int = 16,
+        threads: int | None = None,
+    ) -> np.ndarray:
+        """SHOT descriptors (Tombari et al. 2010), (V, 32·(n_bins+1)) float32, unit L2 norm:
+        352-d for ``n_bins=10``, 544-d for 16. Support radius relative to the diameter by
+        default. Vertices with too few support points get a zero row; they are listed in
+        ``self.last_shot_sparse_support``."""
+        r = self.absolute_radius(radius, radius_unit)
+        desc, sparse = self._native.shot(r, n_bins, threads)
+        self.last_shot_sparse_support = sparse
+        return desc
+
+
+__all__ = [
+    "GeodesicPolar",
+    "Mesh",
+    "MeshError",
+    "RepairReport",
+    "repair_mesh",
+    "validate_mesh",
+]

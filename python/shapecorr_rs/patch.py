@@ -1,0 +1,60 @@
+"""The patch operator as plain data: a scipy CSR matrix plus what was unusual about its disks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+
+@dataclass(frozen=True)
+class PatchOperator:
+    """Sparse patch operator of a geodesic CNN.
+
+    matrix: (V·Nρ·Nθ, V) csr_array, int32 indices, float32 weights; row
+        ``i*n_rho*n_theta + r*n_theta + t`` interpolates a per-vertex signal at ring r, ray t
+        of the disk around vertex i, so ``(matrix @ f).reshape(V, n_rho, n_theta, C)`` gives
+        the patches of f: (V, C).
+    radius: disk radius in mesh units.
+    truncated: (T,) int64 centres whose disk reached a boundary.
+    empty: (E,) int64 centres whose disk holds no vertex but the centre.
+    outside_bins: bins whose centre fell outside the triangulated disk (barycentric).
+    """
+
+    matrix: sp.csr_array
+    n_rho: int
+    n_theta: int
+    radius: float
+    interpolation: str
+    truncated: np.ndarray
+    empty: np.ndarray
+    outside_bins: int
+
+    @property
+    def n_vertices(self) -> int:
+        return self.matrix.shape[1]
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the CSR arrays."""
+        m = self.matrix
+        return m.data.nbytes + m.indices.nbytes + m.indptr.nbytes
+
+    def apply(self, signal: np.ndarray) -> np.ndarray:
+        """Patches of ``signal`` (V,) or (V, C): (V, n_rho, n_theta) or (V, n_rho, n_theta, C)."""
+        out = self.matrix @ np.asarray(signal)
+        return out.reshape((self.n_vertices, self.n_rho, self.n_theta) + out.shape[1:])
+
+    def to_torch(self, device=None):
+        """The same matrix as a ``torch.sparse_csr_tensor``, sharing memory on the CPU."""
+        import torch
+
+        m = self.matrix
+        t = torch.sparse_csr_tensor(
+            torch.from_numpy(m.indptr),
+            torch.from_numpy(m.indices),
+            torch.from_numpy(m.data),
+            size=m.shape,
+        )
+        return t if device is None else t.to(device)

@@ -1,0 +1,597 @@
+//! Fast marching of geodesic distance on triangle meshes (Kimmel & Sethian 1998).
+//!
+//! The front is propagated in order of distance from a source vertex, as in Kimmel–Sethian,
+//! with two refinements that matter for the small geodesic disks of a GCNN:
+//! - the local update inside a triangle (C; A, B) unfolds the triangle into the plane and
+//!   places a virtual point source at distances T_A, T_B from A and B; T_C is its distance to C
+//!   when the straight ray from the source to C crosses the edge AB (Novotni & Klein 2002,
+//!   also the update of Melvær & Reimers' DGPC). This is exact for flat regions, where the
+//!   plane-wave update of the original is not, and it is what makes radii of a few edges usable;
+//! - obtuse angles at C are split as in Kimmel–Sethian: triangles beyond AB are unfolded into
+//!   the plane of (C, A, B) until a vertex W falls inside the acute sector of C, and the two
+//!   virtual triangles (C; A, W) and (C; W, B) replace (C; A, B).
+//!
+//! Distances of the source's one-ring are its edge lengths, which are exact. The engine also
+//! carries the polar angle of each vertex through the same updates ([`crate::polar`]).
+
+use crate::mesh::{Mesh, NO_FACE};
+use glam::DVec2;
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+/// A local update of vertex C from two earlier vertices, in C's unfolded frame (C at origin).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct UpdateTri {
+    pub a: u32,
+    pub b: u32,
+    pub pa: DVec2,
+    pub pb: DVec2,
+}
+
+/// A vertex whose tentative distance may change when `from` is accepted.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Dependent {
+    pub vertex: u32,
+    /// Length of the mesh edge (from, vertex), or infinity when the link is only virtual.
+    pub edge: f64,
+}
+
+/// The per-mesh data that fast marching needs, built once and shared by all sources.
+pub struct Graph {
+    tri_offsets: Vec<usize>,
+    tris: Vec<UpdateTri>,
+    dep_offsets: Vec<usize>,
+    deps: Vec<Dependent>,
+    /// Ordered one-ring of each vertex with polar angles ([`crate::polar::one_ring`]).
+    pub(crate) ring_offsets: Vec<usize>,
+    pub(crate) ring: Vec<(u32, f64, f64)>,
+    pub(crate) on_boundary: Vec<bool>,
+    /// Number of obtuse corners that were split by unfolding, and that could not be
+    /// (the unfolding reached a boundary or gave up); for diagnostics.
+    pub obtuse_split: usize,
+    pub obtuse_unsplit: usize,
+}
+
+/// Unfold the triangle (P, Q, D) across the edge PQ: the 2-D position of D given those of P
+/// and Q and the 3-D lengths |PD|, |QD|, on the side of PQ opposite to `away`.
+fn unfold(p: DVec2, q: DVec2, lpd: f64, lqd: f64, away: DVec2) -> DVec2 {
+    let e = q - p;
+    let d = e.length();
+    let ex = e / d;
+    let ey = ex.perp();
+    let x = (lpd * lpd - lqd * lqd + d * d) / (2.0 * d);
+    let h = (lpd * lpd - x * x).max(0.0).sqrt();
+    let side = if (away - p).dot(ey) > 0.0 { -1.0 } else { 1.0 };
+    p + ex * x + ey * (side * h)
+}
+
+/// Most triangles crossed when searching for the vertex that splits an obtuse corner.
+const MAX_UNFOLD: usize = 12;
+
+impl Graph {
+    pub fn new(mesh: &Mesh) -> Graph {
+        let nv = mesh.n_vertices();
+        let pos = &mesh.vertices;
+        let len = |a: u32, b: u32| (pos[a as usize] - pos[b as usize]).length();
+        let mut per_vertex: Vec<Vec<UpdateTri>> = vec![Vec::new(); nv];
+        let (mut split, mut unsplit) = (0, 0);
+        for (f, tri) in mesh.faces.iter().enumerate() {
+            for k in 0..3 {
+                let (c, a, b) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
+                let (lca, lcb, lab) = (len(c, a), len(c, b), len(a, b));
+                let cos_c = ((lca * lca + lcb * lcb - lab * lab) / (2.0 * lca * lcb)).clamp(-1.0, 1.0);
+                let gamma = cos_c.acos();
+                let pa = DVec2::new(lca, 0.0);
+                let pb = DVec2::new(lcb * gamma.cos(), lcb * gamma.sin());
+                if gamma <= std::f64::consts::FRAC_PI_2 {
+                    per_vertex[c as usize].push(UpdateTri { a, b, pa, pb });
+                    continue;
+                }
+                match Self::split_obtuse(mesh, f, k, pa, pb, gamma) {
+                    Some((w, pw)) => {
+                        split += 1;
+                        per_vertex[c as usize].push(UpdateTri { a, b: w, pa, pb: pw });
+                        per_vertex[c as usize].push(UpdateTri { a: w, b, pa: pw, pb });
+                    }
+                    None => {
+                        unsplit += 1;
+                        per_vertex[c as usize].push(UpdateTri { a, b, pa, pb });
+                    }
+                }
+            }
+        }
+        let mut tri_offsets = Vec::with_capacity(nv + 1);
+        tri_offsets.push(0);
+        let mut tris = Vec::new();
+        for list in &per_vertex {
+            tris.extend_from_slice(list);
+            tri_offsets.push(tris.len());
+        }
+
+        // Dependents: real neighbours (with edge length) plus the virtual links.
+        let mut dep_lists: Vec<Vec<Dependent>> = vec![Vec::new(); nv];
+        for (f, tri) in mesh.faces.iter().enumerate() {
+            for k in 0..3 {
+                let (u, c) = (tri[k], tri[(k + 1) % 3]);
+                // Each directed half-edge u→c appears once; its twin gives c→u.
+                dep_lists[u as usize].push(Dependent {
+                    vertex: c,
+                    edge: len(u, c),
+                });
+                // The edge (k, k+1) is opposite corner k+2.
+                if mesh.opposite_face[f][(k + 2) % 3] == NO_FACE {
+                    // Boundary edge: no twin half-edge will add the reverse link.
+                    dep_lists[c as usize].push(Dependent {
+                        vertex: u,
+                        edge: len(u, c),
+                    });
+                }
+            }
+        }
+        for (c, list) in per_vertex.iter().enumerate() {
+            for t in list {
+                for w in [t.a, t.b] {
+                    let deps = &mut dep_lists[w as usize];
+                    if !deps.iter().any(|d| d.vertex == c as u32) {
+                        deps.push(Dependent {
+                            vertex: c as u32,
+                            edge: f64::INFINITY,
+                        });
+                    }
+                }
+            }
+        }
+        let mut dep_offsets = Vec::with_capacity(nv + 1);
+        dep_offsets.push(0);
+        let mut deps = Vec::new();
+        for list in &dep_lists {
+            deps.extend_from_slice(list);
+            dep_offsets.push(deps.len());
+        }
+        let (ring_offsets, ring) = crate::polar::one_rings(mesh);
+        Graph {
+            tri_offsets,
+            tris,
+            dep_offsets,
+            deps,
+            ring_offsets,
+            ring,
+            on_boundary: mesh.on_boundary.clone(),
+            obtuse_split: split,
+            obtuse_unsplit: unsplit,
+        }
+    }
+
+    /// For the obtuse corner `k` of face `f` (C at the origin, A at `pa`, B at `pb`, angle
+    /// `gamma` at C), unfold the faces beyond AB until a vertex lies in the acute sector
+    /// [gamma − π/2, π/2] of C. Returns that vertex and its unfolded position.
+    fn split_obtuse(
+        mesh: &Mesh,
+        f: usize,
+        k: usize,
+        pa: DVec2,
+        pb: DVec2,
+        gamma: f64,
+    ) -> Option<(u32, DVec2)> {
+        let tri = mesh.faces[f];
+        let (mut p, mut q) = (tri[(k + 1) % 3], tri[(k + 2) % 3]);
+        let (mut pp, mut pq) = (pa, pb);
+        let mut away = DVec2::ZERO;
+        let mut face = mesh.opposite_face[f][k];
+        let (lo, hi) = (gamma - std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2);
+        for _ in 0..MAX_UNFOLD {
+            if face == NO_FACE {
+                return None;
+            }
+            let g = mesh.faces[face as usize];
+            let kd = (0..3).find(|&i| g[i] != p && g[i] != q)?;
+            let d = g[kd];
+            let pos = |i: u32| mesh.vertices[i as usize];
+            let pd = unfold(
+                pp,
+                pq,
+                (pos(p) - pos(d)).length(),
+                (pos(q) - pos(d)).length(),
+                away,
+            );
+            let phi = pd.y.atan2(pd.x);
+            if phi >= lo && phi <= hi {
+                return Some((d, pd));
+            }
+            // Leave through the edge that the sector lies beyond.
+            let (keep, keep_pos, drop_pos) = if phi < lo { (q, pq, pp) } else { (p, pp, pq) };
+            away = drop_pos;
+            let kk = (0..3).find(|&i| g[i] != keep && g[i] != d)?;
+            face = mesh.opposite_face[face as usize][kk];
+            if phi < lo {
+                p = d;
+                pp = pd;
+                q = keep;
+                pq = keep_pos;
+            } else {
+                q = d;
+                pq = pd;
+                p = keep;
+                pp = keep_pos;
+            }
+        }
+        None
+    }
+
+    fn tris_of(&self, c: u32) -> &[UpdateTri] {
+        &self.tris[self.tri_offsets[c as usize]..self.tri_offsets[c as usize + 1]]
+    }
+
+    fn deps_of(&self, u: u32) -> &[Dependent] {
+        &self.deps[self.dep_offsets[u as usize]..self.dep_offsets[u as usize + 1]]
+    }
+
+    pub(crate) fn ring_of(&self, s: u32) -> &[(u32, f64, f64)] {
+        &self.ring[self.ring_offsets[s as usize]..self.ring_offsets[s as usize + 1]]
+    }
+}
+
+/// The point-source update of C (origin) from A at `pa` and B at `pb` with distances `ta`,
+/// `tb`. Returns T_C and the fraction of the angle A–S–B at the virtual source S at which the
+/// ray S→C crosses AB, or `None` when no virtual source exists or the ray misses AB.
+#[inline]
+pub(crate) fn point_source_update(pa: DVec2, pb: DVec2, ta: f64, tb: f64) -> Option<(f64, f64)> {
+    let e = pb - pa;
+    let d = e.length();
+    if ta + tb < d || (ta - tb).abs() > d {
+        return None;
+    }
+    let ex = e / d;
+    let ey = ex.perp();
+    let x = (ta * ta - tb * tb + d * d) / (2.0 * d);
+    let h = (ta * ta - x * x).max(0.0).sqrt();
+    let side_c = (-pa).dot(ey);
+    let s = pa + ex * x - ey * (side_c.signum() * h);
+    // The ray from S to C must cross the segment AB: C and S on opposite sides (or S on AB),
+    // and the crossing parameter within [0, 1].
+    let dir = -s;
+    let denom = e.perp_dot(dir);
+    if denom.abs() < 1e-300 {
+        return None;
+    }
+    let t = (s - pa).perp_dot(dir) / denom;
+    if !(0.0..=1.0).contains(&t) {
+        return None;
+    }
+    let (va, vb) = (pa - s, pb - s);
+    let total = va.angle_to(vb).abs();
+    let alpha = if total > 1e-12 {
+        (va.angle_to(dir).abs() / total).clamp(0.0, 1.0)
+    } else {
+        t
+    };
+    Some((s.length(), alpha))
+}
+
+/// Distance and polar angle of C (origin) over a virtual triangle one of whose corners is the
+/// disk's centre. The corners (C, A, B) wind counter-clockwise, so around A the order is B then
+/// C and around B it is C then A.
+fn from_centre(t: &UpdateTri, centre: u32, angle: &[f64]) -> (f64, f64) {
+    if t.a == centre {
+        let turn = (t.pb - t.pa).angle_to(-t.pa).abs();
+        (
+            t.pa.length(),
+            (angle[t.b as usize] + turn).rem_euclid(std::f64::consts::TAU),
+        )
+    } else {
+        let turn = (-t.pb).angle_to(t.pa - t.pb).abs();
+        (
+            t.pb.length(),
+            (angle[t.a as usize] - turn).rem_euclid(std::f64::consts::TAU),
+        )
+    }
+}
+
+#[derive(Clone, Copy, PartialEq)]
+struct Entry(f64, u32);
+impl Eq for Entry {}
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> Ordering {
+        // Min-heap on distance.
+        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
+    }
+}
+
+const FAR: u8 = 0;
+const TENTATIVE: u8 = 1;
+const FIXED: u8 = 2;
+const ACCEPTED: u8 = 3;
+
+/// Reusable per-thread buffers, sized to the mesh, reset in O(touched) between sources.
+pub struct Scratch {
+    dist: Vec<f64>,
+    angle: Vec<f64>,
+    state: Vec<u8>,
+    touched: Vec<u32>,
+    heap: BinaryHeap<Entry>,
+}
+
+impl Scratch {
+    pub fn new(n: usize) -> Scratch {
+        Scratch {
+            dist: vec![f64::INFINITY; n],
+            angle: vec![0.0; n],
+            state: vec![FAR; n],
+            touched: Vec::new(),
+            heap: BinaryHeap::new(),
+        }
+    }
+
+    fn reset(&mut self) {
+        for &v in &self.touched {
+            self.dist[v as usize] = f64::INFINITY;
+            self.state[v as usize] = FAR;
+        }
+        self.touched.clear();
+        self.heap.clear();
+    }
+
+    fn set(&mut self, v: u32, d: f64, a: f64, state: u8) {
+        if self.state[v as usize] == FAR {
+            self.touched.push(v);
+        }
+        self.dist[v as usize] = d;
+        self.angle[v as usize] = a;
+        self.state[v as usize] = state;
+        self.heap.push(Entry(d, v));
+    }
+}
+
+/// One geodesic disk: the vertices within the radius, in the order they were accepted.
+#[derive(Clone, Debug, Default)]
+pub struct Disk {
+    pub vertices: Vec<u32>,
+    pub dist: Vec<f64>,
+    /// Polar angle in [0, 2π), when requested; empty otherwise.
+    pub angle: Vec<f64>,
+    /// The disk reached a boundary vertex, so it is cut off on some side.
+    pub truncated: bool,
+}
+
+/// Propagate from `source` until the front passes `radius` (mesh units; infinity for the whole
+/// component). With `with_angles`, also the polar angle of every accepted vertex.
+pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch: &mut Scratch) -> Disk {
+    scratch.reset();
+    let mut disk = Disk::default();
+    scratch.set(source, 0.0, 0.0, FIXED);
+    for &(j, l, a) in graph.ring_of(source) {
+        scratch.set(j, l, a, FIXED);
+    }
+    while let Some(Entry(d, u)) = scratch.heap.pop() {
+        let ui = u as usize;
+        if scratch.state[ui] == ACCEPTED || d > scratch.dist[ui] {
+            continue;
+        }
+        if d > radius {
+            break;
+        }
+        scratch.state[ui] = ACCEPTED;
+        disk.vertices.push(u);
+        disk.dist.push(d);
+        if with_angles {
+            disk.angle.push(scratch.angle[ui]);
+        }
+        disk.truncated |= graph.on_boundary[ui];
+        for dep in graph.deps_of(u) {
+            let c = dep.vertex;
+            let ci = c as usize;
+            let st = scratch.state[ci];
+            if st == ACCEPTED || st == FIXED {
+                continue;
+            }
+            let mut best = scratch.dist[ci];
+            let mut best_angle = scratch.angle[ci];
+            if dep.edge.is_finite() && d + dep.edge < best {
+                best = d + dep.edge;
+                best_angle = scratch.angle[ui];
+            }
+            for t in graph.tris_of(c) {
+                if t.a != u && t.b != u {
+                    continue;
+                }
+                let (sa, sb) = (scratch.state[t.a as usize], scratch.state[t.b as usize]);
+                if sa != ACCEPTED || sb != ACCEPTED {
+                    continue;
+                }
+                if t.a == source || t.b == source {
+                    // A virtual link to the centre: the straight line in the unfolding is the
+                    // geodesic, and the angle is measured at the centre itself.
+                    let (tc, angle) = from_centre(t, source, &scratch.angle);
+                    if tc < best {
+                        best = tc;
+                        best_angle = angle;
+                    }
+                    continue;
+                }
+                let (ta, tb) = (scratch.dist[t.a as usize], scratch.dist[t.b as usize]);
+                if let Some((tc, alpha)) = point_source_update(t.pa, t.pb, ta, tb) {
+                    if tc < best {
+                        best = tc;
+                        if with_angles {
+                            best_angle = crate::polar::interpolate_angle(
+                                scratch.angle[t.a as usize],
+                                scratch.angle[t.b as usize],
+                                alpha,
+                            );
+                        }
+                    }
+                }
+            }
+            if best < scratch.dist[ci] {
+                scratch.set(c, best, best_angle, TENTATIVE);
+            }
+        }
+    }
+    disk
+}
+
+/// Geodesic distances from `source` to every vertex (infinity where unreachable).
+pub fn distances_from(graph: &Graph, source: u32, scratch: &mut Scratch) -> Vec<f64> {
+    let disk = march(graph, source, f64::INFINITY, false, scratch);
+    let mut out = vec![f64::INFINITY; scratch.dist.len()];
+    for (v, d) in disk.vertices.iter().zip(&disk.dist) {
+        out[*v as usize] = *d;
+    }
+    out
+}
+
+/// The geodesic disks of every vertex, as CSR rows sorted by vertex index.
+#[derive(Clone, Debug, Default)]
+pub struct Disks {
+    /// (V + 1,) row offsets into `vertices`, `dist` and `angle`.
+    pub offsets: Vec<usize>,
+    /// Disk members, including the centre itself (distance 0).
+    pub vertices: Vec<u32>,
+    /// Geodesic distance from the centre, mesh units.
+    pub dist: Vec<f64>,
+    /// Polar angle in [0, 2π) around the centre (empty unless requested).
+    pub angle: Vec<f64>,
+    /// Centres whose disk reached a boundary.
+    pub truncated: Vec<u32>,
+    /// Centres whose disk holds no vertex but the centre (radius below the shortest edge).
+    pub empty: Vec<u32>,
+}
+
+/// The disk of radius `radius` (mesh units) around every vertex, in parallel.
+pub fn all_disks(graph: &Graph, n_vertices: usize, radius: f64, with_angles: bool) -> Disks {
+    use rayon::prelude::*;
+    let rows: Vec<Disk> = (0..n_vertices as u32)
+        .into_par_iter()
+        .with_min_len(64)
+        .map_init(
+            || Scratch::new(n_vertices),
+            |scratch, s| {
+                let disk = march(graph, s, radius, with_angles, scratch);
+                sort_disk(disk)
+            },
+        )
+        .collect();
+    let total: usize = rows.iter().map(|d| d.vertices.len()).sum();
+    let mut out = Disks {
+        offsets: Vec::with_capacity(n_vertices + 1),
+        vertices: Vec::with_capacity(total),
+        dist: Vec::with_capacity(total),
+        angle: Vec::with_capacity(if with_angles { total } else { 0 }),
+        ..Disks::default()
+    };
+    out.offsets.push(0);
+    for (s, d) in rows.into_iter().enumerate() {
+        if d.truncated {
+            out.truncated.push(s as u32);
+        }
+        if d.vertices.len() <= 1 {
+            out.empty.push(s as u32);
+        }
+        out.vertices.extend_from_slice(&d.vertices);
+        out.dist.extend_from_slice(&d.dist);
+        out.angle.extend_from_slice(&d.angle);
+        out.offsets.push(out.vertices.len());
+    }
+    out
+}
+
+fn sort_disk(d: Disk) -> Disk {
+    let mut order: Vec<usize> = (0..d.vertices.len()).collect();
+    order.sort_unstable_by_key(|&i| d.vertices[i]);
+    Disk {
+        vertices: order.iter().map(|&i| d.vertices[i]).collect(),
+        dist: order.iter().map(|&i| d.dist[i]).collect(),
+        angle: if d.angle.is_empty() {
+            Vec::new()
+        } else {
+            order.iter().map(|&i| d.angle[i]).collect()
+        },
+        truncated: d.truncated,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::{Accept, Mesh};
+
+    /// A flat, jittered grid: geodesic distance equals Euclidean distance.
+    pub fn plane(n: usize, jitter: f64) -> Mesh {
+        let mut v = Vec::new();
+        let mut seed = 12345u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 33) as f64 / (1u64 << 31) as f64) - 0.5
+        };
+        for i in 0..n {
+            for j in 0..n {
+                let (dx, dy) = if i > 0 && j > 0 && i < n - 1 && j < n - 1 {
+                    (jitter * rnd(), jitter * rnd())
+                } else {
+                    (0.0, 0.0)
+                };
+                v.push([i as f64 + dx, j as f64 + dy, 0.0]);
+            }
+        }
+        let mut f = Vec::new();
+        for i in 0..n - 1 {
+            for j in 0..n - 1 {
+                let a = (i * n + j) as i64;
+                let (b, c, d) = (a + n as i64, a + 1, a + n as i64 + 1);
+                f.push([a, b, d]);
+                f.push([a, d, c]);
+            }
+        }
+        Mesh::new(&v, &f, Accept::default()).unwrap()
+    }
+
+    #[test]
+    fn flat_plane_distances_are_nearly_euclidean() {
+        let mesh = plane(21, 0.4);
+        let graph = Graph::new(&mesh);
+        let mut scratch = Scratch::new(mesh.n_vertices());
+        let src = 10 * 21 + 10;
+        let d = distances_from(&graph, src, &mut scratch);
+        let p0 = mesh.vertices[src as usize];
+        let mut worst: f64 = 0.0;
+        for (v, dv) in d.iter().enumerate() {
+            let e = (mesh.vertices[v] - p0).length();
+            if e > 0.0 && e < 6.0 {
+                worst = worst.max((dv - e).abs() / e);
+            }
+        }
+        assert!(worst < 0.02, "worst relative error {worst}");
+    }
+
+    #[test]
+    fn point_source_update_is_exact_in_the_plane() {
+        // Source at (-3, 1); C at origin; A and B on a segment between them.
+        let s = DVec2::new(-3.0, 1.0);
+        let (pa, pb) = (DVec2::new(-1.0, -1.0), DVec2::new(-1.0, 1.5));
+        let (tc, alpha) = point_source_update(pa, pb, (pa - s).length(), (pb - s).length()).unwrap();
+        assert!((tc - s.length()).abs() < 1e-12);
+        assert!(alpha > 0.0 && alpha < 1.0);
+    }
+
+    #[test]
+    fn march_stops_at_the_radius_and_sorts_by_distance() {
+        let mesh = plane(15, 0.2);
+        let graph = Graph::new(&mesh);
+        let mut scratch = Scratch::new(mesh.n_vertices());
+        let disk = march(&graph, 7 * 15 + 7, 2.5, true, &mut scratch);
+        assert!(disk.dist.iter().all(|&d| d <= 2.5));
+        assert!(disk.dist.windows(2).all(|w| w[0] <= w[1]));
+        assert!(!disk.truncated);
+        assert!(disk.vertices.len() > 12);
+        // Reuse of the scratch gives the same answer.
+        let again = march(&graph, 7 * 15 + 7, 2.5, true, &mut scratch);
+        assert_eq!(disk.vertices, again.vertices);
+    }
+}

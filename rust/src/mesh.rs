@@ -1,0 +1,736 @@
+//! Triangle meshes: validation, explicit repair and the adjacency every later stage uses.
+//!
+//! A user's mesh is never changed silently. [`validate`] lists every kind of problem it finds,
+//! each with the first offending vertex or face; [`Mesh::new`] accepts only meshes without
+//! errors; [`repair`] performs only the safe fixes (merge duplicate vertices, drop degenerate or
+//! duplicate faces, drop unreferenced vertices) and says what it did.
+
+use glam::DVec3;
+use std::collections::HashMap;
+
+/// What is wrong with a mesh. The string form (`as_str`) is the public, documented name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum IssueKind {
+    /// No vertices or no faces.
+    Empty,
+    /// A vertex coordinate is NaN or infinite (index: vertex).
+    NonFinite,
+    /// A face refers to a vertex that does not exist (index: face).
+    IndexOutOfRange,
+    /// A face repeats a vertex or has zero area (index: face).
+    DegenerateFace,
+    /// Two faces use the same three vertices (index: the later face).
+    DuplicateFace,
+    /// An edge is shared by more than two faces (index: one face on that edge).
+    NonManifoldEdge,
+    /// The faces around a vertex form more than one fan (index: vertex).
+    NonManifoldVertex,
+    /// Two faces traverse their shared edge in the same direction (index: the second face).
+    InconsistentOrientation,
+    /// A vertex is used by no face (index: vertex).
+    UnreferencedVertex,
+    /// The mesh has several connected components (index: a vertex of the second component).
+    MultipleComponents,
+    /// The mesh has boundary edges (index: a vertex on the boundary).
+    Boundary,
+}
+
+impl IssueKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            IssueKind::Empty => "empty",
+            IssueKind::NonFinite => "non_finite",
+            IssueKind::IndexOutOfRange => "index_out_of_range",
+            IssueKind::DegenerateFace => "degenerate_face",
+            IssueKind::DuplicateFace => "duplicate_face",
+            IssueKind::NonManifoldEdge => "non_manifold_edge",
+            IssueKind::NonManifoldVertex => "non_manifold_vertex",
+            IssueKind::InconsistentOrientation => "inconsistent_orientation",
+            IssueKind::UnreferencedVertex => "unreferenced_vertex",
+            IssueKind::MultipleComponents => "multiple_components",
+            IssueKind::Boundary => "boundary",
+        }
+    }
+
+    /// Whether the index of an issue of this kind is a face (otherwise a vertex).
+    pub fn index_is_face(self) -> bool {
+        matches!(
+            self,
+            IssueKind::IndexOutOfRange
+                | IssueKind::DegenerateFace
+                | IssueKind::DuplicateFace
+                | IssueKind::NonManifoldEdge
+                | IssueKind::InconsistentOrientation
+        )
+    }
+
+    /// Boundaries and several components are properties many real meshes have; the caller
+    /// decides whether to accept them. Everything else breaks the geometry that follows.
+    pub fn is_condition(self) -> bool {
+        matches!(self, IssueKind::Boundary | IssueKind::MultipleComponents)
+    }
+}
+
+/// One kind of problem: how often it occurs and where it first occurs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Issue {
+    pub kind: IssueKind,
+    /// The first offending vertex or face ([`IssueKind::index_is_face`]).
+    pub index: usize,
+    /// How many vertices, faces or components are affected.
+    pub count: usize,
+    pub message: String,
+}
+
+impl std::fmt::Display for Issue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.kind.as_str(), self.message)
+    }
+}
+
+/// A mesh rejected by [`Mesh::new`]: all the errors found, in [`IssueKind`] order.
+#[derive(Clone, Debug, thiserror::Error)]
+#[error("invalid mesh: {}", .issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("; "))]
+pub struct MeshError {
+    pub issues: Vec<Issue>,
+}
+
+fn sorted3(f: [u32; 3]) -> [u32; 3] {
+    let mut s = f;
+    s.sort_unstable();
+    s
+}
+
+/// Union–find with path halving, for components and vertex fans.
+struct UnionFind(Vec<u32>);
+
+impl UnionFind {
+    fn new(n: usize) -> Self {
+        UnionFind((0..n as u32).collect())
+    }
+    fn find(&mut self, mut x: u32) -> u32 {
+        while self.0[x as usize] != x {
+            let p = self.0[x as usize];
+            self.0[x as usize] = self.0[p as usize];
+            x = p;
+        }
+        x
+    }
+    fn union(&mut self, a: u32, b: u32) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            self.0[ra.max(rb) as usize] = ra.min(rb);
+        }
+    }
+}
+
+/// A face is degenerate when it repeats a vertex or its area is below this fraction of the
+/// squared bounding-box diagonal (a scale-free "zero").
+const ZERO_AREA: f64 = 1e-14;
+
+struct Tally {
+    kind: IssueKind,
+    first: Option<usize>,
+    count: usize,
+}
+
+impl Tally {
+    fn new(kind: IssueKind) -> Self {
+        Tally {
+            kind,
+            first: None,
+            count: 0,
+        }
+    }
+    fn hit(&mut self, index: usize) {
+        self.count += 1;
+        if self.first.is_none() {
+            self.first = Some(index);
+        }
+    }
+    fn push(self, out: &mut Vec<Issue>, what: &str) {
+        if let Some(first) = self.first {
+            let noun = if self.kind.index_is_face() {
+                "face"
+            } else {
+                "vertex"
+            };
+            out.push(Issue {
+                kind: self.kind,
+                index: first,
+                count: self.count,
+                message: format!("{} {what}; first at {noun} {first}", self.count),
+            });
+        }
+    }
+}
+
+/// Every problem of a mesh given as raw arrays, one [`Issue`] per kind, in [`IssueKind`] order.
+///
+/// `vertices`: (V, 3) coordinates; `faces`: (F, 3) vertex indices, any integer (negative and
+/// too-large indices are reported, not assumed away). Later checks that need valid indices
+/// are skipped when an earlier one fails.
+pub fn validate(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> Vec<Issue> {
+    let mut out = Vec::new();
+    let nv = vertices.len();
+    if nv == 0 || faces.is_empty() {
+        out.push(Issue {
+            kind: IssueKind::Empty,
+            index: 0,
+            count: 0,
+            message: format!("{nv} vertices and {} faces", faces.len()),
+        });
+        return out;
+    }
+    let mut nonfinite = Tally::new(IssueKind::NonFinite);
+    for (i, v) in vertices.iter().enumerate() {
+        if !v.iter().all(|c| c.is_finite()) {
+            nonfinite.hit(i);
+        }
+    }
+    let mut oor = Tally::new(IssueKind::IndexOutOfRange);
+    for (f, tri) in faces.iter().enumerate() {
+        if tri.iter().any(|&i| i < 0 || i as usize >= nv) {
+            oor.hit(f);
+        }
+    }
+    let fatal = nonfinite.first.is_some() || oor.first.is_some();
+    nonfinite.push(&mut out, "vertices with a NaN or infinite coordinate");
+    oor.push(&mut out, &format!("faces with an index outside 0..{nv}"));
+    if fatal {
+        return out;
+    }
+    let faces: Vec<[u32; 3]> = faces.iter().map(|t| t.map(|i| i as u32)).collect();
+    let pos: Vec<DVec3> = vertices.iter().map(|v| DVec3::from_array(*v)).collect();
+    out.extend(topology_issues(&pos, &faces));
+    out
+}
+
+fn topology_issues(pos: &[DVec3], faces: &[[u32; 3]]) -> Vec<Issue> {
+    let nv = pos.len();
+    let mut out = Vec::new();
+    let (lo, hi) = pos
+        .iter()
+        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(*p), hi.max(*p))
+        });
+    let zero_area = ZERO_AREA * (hi - lo).length_squared();
+
+    let mut degenerate = Tally::new(IssueKind::DegenerateFace);
+    let mut duplicate = Tally::new(IssueKind::DuplicateFace);
+    let mut seen: HashMap<[u32; 3], usize> = HashMap::with_capacity(faces.len());
+    let mut good = vec![true; faces.len()];
+    for (f, &[a, b, c]) in faces.iter().enumerate() {
+        let area2 = (pos[b as usize] - pos[a as usize])
+            .cross(pos[c as usize] - pos[a as usize])
+            .length();
+        if a == b || b == c || a == c || 0.5 * area2 <= zero_area {
+            degenerate.hit(f);
+            good[f] = false;
+        } else if seen.insert(sorted3([a, b, c]), f).is_some() {
+            duplicate.hit(f);
+            good[f] = false;
+        }
+    }
+    degenerate.push(&mut out, "degenerate faces (repeated vertex or zero area)");
+    duplicate.push(&mut out, "duplicate faces");
+
+    // Directed edges of the remaining faces, keyed by the undirected edge.
+    let mut edges: HashMap<(u32, u32), Vec<(usize, bool)>> = HashMap::with_capacity(faces.len() * 2);
+    for (f, tri) in faces.iter().enumerate().filter(|(f, _)| good[*f]) {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            edges.entry((a.min(b), a.max(b))).or_default().push((f, a < b));
+        }
+    }
+    let mut nonmanifold = Tally::new(IssueKind::NonManifoldEdge);
+    let mut orientation = Tally::new(IssueKind::InconsistentOrientation);
+    let mut boundary = Tally::new(IssueKind::Boundary);
+    let mut components = UnionFind::new(faces.len());
+    let mut edge_list: Vec<_> = edges.iter().collect();
+    edge_list.sort_unstable_by_key(|(e, _)| **e);
+    for (&(a, _), users) in edge_list {
+        match users.len() {
+            1 => boundary.hit(a as usize),
+            2 => {
+                let ((f0, d0), (f1, d1)) = (users[0], users[1]);
+                if d0 == d1 {
+                    orientation.hit(f0.max(f1));
+                }
+                components.union(f0 as u32, f1 as u32);
+            }
+            _ => nonmanifold.hit(users.iter().map(|u| u.0).min().unwrap_or(0)),
+        }
+    }
+    let edge_manifold = nonmanifold.count == 0;
+    nonmanifold.push(&mut out, "edges shared by more than two faces");
+
+    // Fans: the faces around each vertex, joined when they share an edge through the vertex.
+    let mut nonmanifold_vertex = Tally::new(IssueKind::NonManifoldVertex);
+    let mut unreferenced = Tally::new(IssueKind::UnreferencedVertex);
+    let vf = vertex_faces(nv, faces, &good);
+    let mut referenced = vec![false; nv];
+    for tri in faces {
+        for &v in tri {
+            referenced[v as usize] = true;
+        }
+    }
+    for (v, &used) in referenced.iter().enumerate() {
+        let incident = &vf.1[vf.0[v]..vf.0[v + 1]];
+        if incident.is_empty() {
+            if !used {
+                unreferenced.hit(v);
+            }
+            continue;
+        }
+        if edge_manifold && fan_count(v as u32, incident, faces) > 1 {
+            nonmanifold_vertex.hit(v);
+        }
+    }
+    nonmanifold_vertex.push(&mut out, "vertices whose faces form more than one fan");
+    orientation.push(&mut out, "faces oriented against a neighbour");
+    unreferenced.push(&mut out, "vertices used by no face");
+
+    let mut roots: Vec<u32> = (0..faces.len() as u32)
+        .filter(|&f| good[f as usize])
+        .map(|f| components.find(f))
+        .collect();
+    roots.sort_unstable();
+    roots.dedup();
+    if roots.len() > 1 {
+        let second = roots[1] as usize;
+        let v = faces[second][0] as usize;
+        out.push(Issue {
+            kind: IssueKind::MultipleComponents,
+            index: v,
+            count: roots.len(),
+            message: format!(
+                "{} connected components; the second contains vertex {v}",
+                roots.len()
+            ),
+        });
+    }
+    boundary.push(&mut out, "boundary edges");
+    out
+}
+
+/// Number of fans formed by `incident` faces around vertex `v`.
+fn fan_count(v: u32, incident: &[u32], faces: &[[u32; 3]]) -> usize {
+    let mut uf = UnionFind::new(incident.len());
+    let mut by_other: HashMap<u32, u32> = HashMap::new();
+    for (slot, &f) in incident.iter().enumerate() {
+        for &w in faces[f as usize].iter().filter(|&&w| w != v) {
+            if let Some(&other) = by_other.get(&w) {
+                uf.union(other, slot as u32);
+            } else {
+                by_other.insert(w, slot as u32);
+            }
+        }
+    }
+    let mut roots: Vec<u32> = (0..incident.len() as u32).map(|s| uf.find(s)).collect();
+    roots.sort_unstable();
+    roots.dedup();
+    roots.len()
+}
+
+/// Vertex → incident faces as CSR (offsets, face indices), faces where `keep` is true.
+fn vertex_faces(nv: usize, faces: &[[u32; 3]], keep: &[bool]) -> (Vec<usize>, Vec<u32>) {
+    let mut offsets = vec![0usize; nv + 1];
+    for (f, tri) in faces.iter().enumerate() {
+        if keep[f] {
+            for &v in tri {
+                offsets[v as usize + 1] += 1;
+            }
+        }
+    }
+    for i in 0..nv {
+        offsets[i + 1] += offsets[i];
+    }
+    let mut fill = offsets.clone();
+    let mut items = vec![0u32; offsets[nv]];
+    for (f, tri) in faces.iter().enumerate() {
+        if keep[f] {
+            for &v in tri {
+                items[fill[v as usize]] = f as u32;
+                fill[v as usize] += 1;
+            }
+        }
+    }
+    (offsets, items)
+}
+
+/// Which conditions ([`IssueKind::is_condition`]) a caller accepts.
+#[derive(Clone, Copy, Debug)]
+pub struct Accept {
+    pub boundary: bool,
+    pub multiple_components: bool,
+}
+
+impl Default for Accept {
+    fn default() -> Self {
+        Accept {
+            boundary: true,
+            multiple_components: false,
+        }
+    }
+}
+
+/// A validated, consistently oriented, edge-manifold triangle mesh with its adjacency.
+#[derive(Clone, Debug)]
+pub struct Mesh {
+    pub vertices: Vec<DVec3>,
+    pub faces: Vec<[u32; 3]>,
+    /// For face `f` and corner `k`, the face across the edge opposite corner `k`
+    /// (`u32::MAX` on a boundary).
+    pub opposite_face: Vec<[u32; 3]>,
+    /// True for vertices on a boundary edge.
+    pub on_boundary: Vec<bool>,
+    vf_offsets: Vec<usize>,
+    vf_items: Vec<u32>,
+}
+
+pub const NO_FACE: u32 = u32::MAX;
+
+impl Mesh {
+    /// Validate raw arrays and build the mesh, or return every error found.
+    pub fn new(vertices: &[[f64; 3]], faces: &[[i64; 3]], accept: Accept) -> Result<Mesh, MeshError> {
+        let issues: Vec<Issue> = validate(vertices, faces)
+            .into_iter()
+            .filter(|i| match i.kind {
+                IssueKind::Boundary => !accept.boundary,
+                IssueKind::MultipleComponents => !accept.multiple_components,
+                _ => true,
+            })
+            .collect();
+        if !issues.is_empty() {
+            return Err(MeshError { issues });
+        }
+        let faces: Vec<[u32; 3]> = faces.iter().map(|t| t.map(|i| i as u32)).collect();
+        let vertices: Vec<DVec3> = vertices.iter().map(|v| DVec3::from_array(*v)).collect();
+        Ok(Mesh::from_valid(vertices, faces))
+    }
+
+    fn from_valid(vertices: Vec<DVec3>, faces: Vec<[u32; 3]>) -> Mesh {
+        let nv = vertices.len();
+        let keep = vec![true; faces.len()];
+        let (vf_offsets, vf_items) = vertex_faces(nv, &faces, &keep);
+        let mut half: HashMap<(u32, u32), (u32, usize)> = HashMap::with_capacity(faces.len() * 3);
+        for (f, tri) in faces.iter().enumerate() {
+            for k in 0..3 {
+                half.insert((tri[(k + 1) % 3], tri[(k + 2) % 3]), (f as u32, k));
+            }
+        }
+        let mut opposite_face = vec![[NO_FACE; 3]; faces.len()];
+        let mut on_boundary = vec![false; nv];
+        for (f, tri) in faces.iter().enumerate() {
+            for k in 0..3 {
+                let (a, b) = (tri[(k + 1) % 3], tri[(k + 2) % 3]);
+                match half.get(&(b, a)) {
+                    Some(&(g, _)) => opposite_face[f][k] = g,
+                    None => {
+                        on_boundary[a as usize] = true;
+                        on_boundary[b as usize] = true;
+                    }
+                }
+            }
+        }
+        Mesh {
+            vertices,
+            faces,
+            opposite_face,
+            on_boundary,
+            vf_offsets,
+            vf_items,
+        }
+    }
+
+    pub fn n_vertices(&self) -> usize {
+        self.vertices.len()
+    }
+
+    /// Faces incident to vertex `v`.
+    pub fn faces_of(&self, v: usize) -> &[u32] {
+        &self.vf_items[self.vf_offsets[v]..self.vf_offsets[v + 1]]
+    }
+
+    /// Barycentric vertex areas: a third of the area of each incident face. (V,), area units.
+    pub fn vertex_areas(&self) -> Vec<f64> {
+        let mut area = vec![0.0; self.n_vertices()];
+        for &[a, b, c] in &self.faces {
+            let p = |i: u32| self.vertices[i as usize];
+            let third = (p(b) - p(a)).cross(p(c) - p(a)).length() / 6.0;
+            for i in [a, b, c] {
+                area[i as usize] += third;
+            }
+        }
+        area
+    }
+
+    /// Area-weighted unit vertex normals, (V,), oriented by the face winding.
+    pub fn vertex_normals(&self) -> Vec<DVec3> {
+        let mut n = vec![DVec3::ZERO; self.n_vertices()];
+        for &[a, b, c] in &self.faces {
+            let p = |i: u32| self.vertices[i as usize];
+            let fnorm = (p(b) - p(a)).cross(p(c) - p(a));
+            for i in [a, b, c] {
+                n[i as usize] += fnorm;
+            }
+        }
+        n.iter().map(|v| v.normalize_or_zero()).collect()
+    }
+
+    /// Total surface area.
+    pub fn area(&self) -> f64 {
+        self.vertex_areas().iter().sum()
+    }
+
+    /// Mean edge length (each edge counted once per incident face).
+    pub fn mean_edge_length(&self) -> f64 {
+        let mut total = 0.0;
+        for tri in &self.faces {
+            for k in 0..3 {
+                total += (self.vertices[tri[k] as usize] - self.vertices[tri[(k + 1) % 3] as usize]).length();
+            }
+        }
+        total / (3 * self.faces.len()) as f64
+    }
+}
+
+/// What [`repair`] changed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RepairReport {
+    pub merged_vertices: usize,
+    pub dropped_degenerate_faces: usize,
+    pub dropped_duplicate_faces: usize,
+    pub dropped_unreferenced_vertices: usize,
+    /// For each input vertex, its index in the repaired mesh, or -1 if it was dropped.
+    pub vertex_map: Vec<i64>,
+}
+
+/// The safe repairs, in this order: merge vertices closer than `merge_tolerance` (absolute
+/// length; 0 merges only identical coordinates), drop faces that became or were degenerate,
+/// drop duplicate faces, drop unreferenced vertices. Inputs must have finite coordinates and
+/// in-range indices (those are not safely repairable). Returns the new arrays and a report.
+#[allow(clippy::type_complexity)]
+pub fn repair(
+    vertices: &[[f64; 3]],
+    faces: &[[i64; 3]],
+    merge_tolerance: f64,
+) -> Result<(Vec<[f64; 3]>, Vec<[i64; 3]>, RepairReport), MeshError> {
+    let fatal: Vec<Issue> = validate(vertices, faces)
+        .into_iter()
+        .filter(|i| {
+            matches!(
+                i.kind,
+                IssueKind::Empty | IssueKind::NonFinite | IssueKind::IndexOutOfRange
+            )
+        })
+        .collect();
+    if !fatal.is_empty() {
+        return Err(MeshError { issues: fatal });
+    }
+    let nv = vertices.len();
+    let mut report = RepairReport::default();
+
+    // 1. Merge: snap to a grid of cell `merge_tolerance` and merge within neighbouring cells.
+    let mut rep: Vec<usize> = (0..nv).collect();
+    if merge_tolerance > 0.0 {
+        let cell = |p: &[f64; 3]| p.map(|c| (c / merge_tolerance).floor() as i64);
+        let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+        for (i, p) in vertices.iter().enumerate() {
+            let c = cell(p);
+            let mut found = None;
+            'search: for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                            for &j in list {
+                                let q = &vertices[j];
+                                let d2: f64 = (0..3).map(|k| (p[k] - q[k]).powi(2)).sum();
+                                if d2 <= merge_tolerance * merge_tolerance {
+                                    found = Some(j);
+                                    break 'search;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            match found {
+                Some(j) => rep[i] = j,
+                None => grid.entry(c).or_default().push(i),
+            }
+        }
+    } else {
+        let mut exact: HashMap<[u64; 3], usize> = HashMap::new();
+        for (i, p) in vertices.iter().enumerate() {
+            rep[i] = *exact.entry(p.map(|c| (c + 0.0).to_bits())).or_insert(i);
+        }
+    }
+    report.merged_vertices = rep.iter().enumerate().filter(|(i, r)| i != *r).count();
+
+    // 2–3. Faces after merging: drop degenerate, then duplicates.
+    let pos: Vec<DVec3> = vertices.iter().map(|v| DVec3::from_array(*v)).collect();
+    let (lo, hi) = pos
+        .iter()
+        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(*p), hi.max(*p))
+        });
+    let zero_area = ZERO_AREA * (hi - lo).length_squared();
+    let mut seen = std::collections::HashSet::new();
+    let mut kept: Vec<[usize; 3]> = Vec::with_capacity(faces.len());
+    for tri in faces {
+        let t = tri.map(|i| rep[i as usize]);
+        let area = 0.5 * (pos[t[1]] - pos[t[0]]).cross(pos[t[2]] - pos[t[0]]).length();
+        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || area <= zero_area {
+            report.dropped_degenerate_faces += 1;
+        } else if !seen.insert(sorted3(t.map(|i| i as u32))) {
+            report.dropped_duplicate_faces += 1;
+        } else {
+            kept.push(t);
+        }
+    }
+
+    // 4. Reindex the vertices that are still used.
+    let mut new_index = vec![-1i64; nv];
+    let mut out_v = Vec::new();
+    for t in &kept {
+        for &v in t {
+            if new_index[v] < 0 {
+                new_index[v] = out_v.len() as i64;
+                out_v.push(vertices[v]);
+            }
+        }
+    }
+    // Keep the original order of surviving vertices: renumber by original index.
+    let mut order: Vec<usize> = (0..nv).filter(|&v| new_index[v] >= 0).collect();
+    order.sort_unstable();
+    out_v.clear();
+    for (k, &v) in order.iter().enumerate() {
+        new_index[v] = k as i64;
+        out_v.push(vertices[v]);
+    }
+    let used_reps = order.len();
+    let distinct_reps = (0..nv).filter(|&i| rep[i] == i).count();
+    report.dropped_unreferenced_vertices = distinct_reps - used_reps;
+    report.vertex_map = (0..nv).map(|i| new_index[rep[i]]).collect();
+    let out_f = kept.iter().map(|t| t.map(|v| new_index[v])).collect();
+    Ok((out_v, out_f, report))
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A closed octahedron: 6 vertices, 8 outward-facing triangles.
+    pub fn octahedron() -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
+        let v = vec![
+            [1.0, 0.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.0, 0.0, -1.0],
+        ];
+        let f = vec![
+            [0, 2, 4],
+            [2, 1, 4],
+            [1, 3, 4],
+            [3, 0, 4],
+            [2, 0, 5],
+            [1, 2, 5],
+            [3, 1, 5],
+            [0, 3, 5],
+        ];
+        (v, f)
+    }
+
+    fn kinds(v: &[[f64; 3]], f: &[[i64; 3]]) -> Vec<IssueKind> {
+        validate(v, f).iter().map(|i| i.kind).collect()
+    }
+
+    #[test]
+    fn clean_mesh_has_no_issues() {
+        let (v, f) = octahedron();
+        assert!(validate(&v, &f).is_empty());
+        let m = Mesh::new(&v, &f, Accept::default()).unwrap();
+        assert!(m.opposite_face.iter().flatten().all(|&g| g != NO_FACE));
+        assert!((m.area() - 8.0 * 3f64.sqrt() / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn each_problem_is_reported_with_its_first_index() {
+        let (mut v, f) = octahedron();
+        v[3][1] = f64::NAN;
+        let issues = validate(&v, &f);
+        assert_eq!(issues[0].kind, IssueKind::NonFinite);
+        assert_eq!(issues[0].index, 3);
+
+        let (v, mut f) = octahedron();
+        f[5] = [1, 2, 9];
+        assert_eq!(validate(&v, &f)[0].index, 5);
+
+        let (v, mut f) = octahedron();
+        f.push([0, 2, 4]);
+        assert!(kinds(&v, &f).contains(&IssueKind::DuplicateFace));
+
+        let (v, mut f) = octahedron();
+        f[2] = [1, 1, 4];
+        assert!(kinds(&v, &f).contains(&IssueKind::DegenerateFace));
+
+        let (v, mut f) = octahedron();
+        f[0] = [0, 4, 2];
+        assert!(kinds(&v, &f).contains(&IssueKind::InconsistentOrientation));
+
+        let (mut v, f) = octahedron();
+        v.push([5.0, 5.0, 5.0]);
+        let issues = validate(&v, &f);
+        assert_eq!(issues[0].kind, IssueKind::UnreferencedVertex);
+        assert_eq!(issues[0].index, 6);
+
+        let (v, mut f) = octahedron();
+        f.pop();
+        assert_eq!(kinds(&v, &f), vec![IssueKind::Boundary]);
+    }
+
+    #[test]
+    fn bowtie_vertex_and_fin_edge_are_non_manifold() {
+        // Two octahedra sharing only vertex 0 of the first: a non-manifold vertex.
+        let (mut v, mut f) = octahedron();
+        let (v2, f2) = octahedron();
+        let base = v.len() as i64;
+        for p in &v2[1..] {
+            v.push([p[0] + 2.0, p[1], p[2]]);
+        }
+        for t in &f2 {
+            f.push(t.map(|i| if i == 1 { 0 } else { i - 1 + base }));
+        }
+        let ks = kinds(&v, &f);
+        assert!(ks.contains(&IssueKind::NonManifoldVertex), "{ks:?}");
+
+        // A fin: a third face on edge (0, 2).
+        let (mut v, mut f) = octahedron();
+        v.push([1.0, 1.0, 1.0]);
+        f.push([0, 2, 6]);
+        assert!(kinds(&v, &f).contains(&IssueKind::NonManifoldEdge));
+    }
+
+    #[test]
+    fn repair_merges_and_drops_and_maps() {
+        let (mut v, mut f) = octahedron();
+        v.push([1.0, 0.0, 0.0]); // duplicate of vertex 0
+        v.push([9.0, 9.0, 9.0]); // unreferenced
+        f[0] = [6, 2, 4];
+        f.push([0, 2, 4]); // duplicate after merging
+        f.push([0, 0, 3]); // degenerate
+        let (rv, rf, report) = repair(&v, &f, 0.0).unwrap();
+        assert_eq!(report.merged_vertices, 1);
+        assert_eq!(report.dropped_duplicate_faces, 1);
+        assert_eq!(report.dropped_degenerate_faces, 1);
+        assert_eq!(report.dropped_unreferenced_vertices, 1);
+        assert_eq!(rv.len(), 6);
+        assert!(validate(&rv, &rf).is_empty());
+        assert_eq!(report.vertex_map[6], 0);
+        assert_eq!(report.vertex_map[7], -1);
+    }
+}

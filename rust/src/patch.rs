@@ -1,0 +1,412 @@
+//! Patch operators of a geodesic CNN (Masci et al., "Geodesic convolutional neural networks on
+//! Riemannian manifolds", 2015): a sparse matrix D of shape (V·Nρ·Nθ, V) with
+//! row i·Nρ·Nθ + r·Nθ + t (θ fastest) holding the weights that interpolate a per-vertex
+//! signal at bin (r, t) of the geodesic polar disk around vertex i.
+//!
+//! Two interpolations:
+//! - `Soft`, the original GCNN's: vertex j of the disk of i contributes to bin (r, t) with
+//!   exp(−(ρ_ij − ρ_r)²/σ_ρ²) · exp(−(θ_ij ⊖ θ_t)²/σ_θ²) · a_j (a_j its area), weights below
+//!   `prune` times the row's largest are dropped, and each row is normalised to sum 1. The
+//!   centre (ρ = 0, no angle) contributes to every angular bin alike.
+//! - `Barycentric`: the disk is laid out in the plane at (ρ cos θ, ρ sin θ), Delaunay
+//!   triangulated (spade), and each bin centre takes the three barycentric weights of the
+//!   triangle that contains it; a centre outside the triangulated disk (a truncated or too
+//!   small disk) takes its nearest disk vertex and is counted.
+//!
+//! Ring centres are ρ_r = (r + ½)·ρ₀/Nρ and ray directions θ_t = 2π·t/Nθ.
+
+use crate::fast_marching::{all_disks, Disks, Graph};
+use crate::mesh::Mesh;
+use rayon::prelude::*;
+use std::f64::consts::TAU;
+
+/// How a bin centre takes its value from the disk's vertices.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Interpolation {
+    /// Gaussian ring × ray memberships times vertex area (original GCNN). `sigma_rho` and
+    /// `sigma_theta` are in units of the ring spacing ρ₀/Nρ and the ray spacing 2π/Nθ.
+    Soft {
+        sigma_rho: f64,
+        sigma_theta: f64,
+        prune: f64,
+    },
+    /// Three barycentric weights in the Delaunay triangulation of the polar chart.
+    Barycentric,
+}
+
+impl Interpolation {
+    /// The defaults of the original: one ring and one ray spacing, pruning below 1 %.
+    pub const SOFT: Interpolation = Interpolation::Soft {
+        sigma_rho: 1.0,
+        sigma_theta: 1.0,
+        prune: 0.01,
+    };
+}
+
+/// Parameters of a patch operator.
+#[derive(Clone, Copy, Debug)]
+pub struct PatchParams {
+    pub n_rho: usize,
+    pub n_theta: usize,
+    /// Disk radius ρ₀, absolute (mesh units).
+    pub radius: f64,
+    pub interpolation: Interpolation,
+}
+
+/// Errors of bad parameters.
+#[derive(Debug, thiserror::Error)]
+pub enum PatchError {
+    #[error("radius must be positive and finite, got {0}")]
+    Radius(f64),
+    #[error("n_rho and n_theta must be at least 1, got {0} and {1}")]
+    Bins(usize, usize),
+    #[error("softness parameters must be positive and prune in [0, 1): {0:?}")]
+    Soft(Interpolation),
+    #[error("the operator would have {0} non-zeros, more than a 32-bit index can address")]
+    TooLarge(usize),
+}
+
+/// A CSR patch operator and what was unusual about its disks.
+#[derive(Clone, Debug, Default)]
+pub struct PatchOperator {
+    pub n_rows: usize,
+    pub n_cols: usize,
+    /// (n_rows + 1,) row offsets.
+    pub indptr: Vec<i32>,
+    /// (nnz,) column (vertex) indices, sorted within each row.
+    pub indices: Vec<i32>,
+    /// (nnz,) weights; each non-empty row sums to 1.
+    pub data: Vec<f32>,
+    /// Centres whose disk reached a boundary.
+    pub truncated: Vec<u32>,
+    /// Centres whose disk holds no vertex but the centre.
+    pub empty: Vec<u32>,
+    /// Bins (rows) whose centre fell outside the triangulated disk (barycentric only).
+    pub outside_bins: usize,
+}
+
+/// Build the patch operator of `mesh` (with its fast-marching `graph`).
+pub fn patch_operator(mesh: &Mesh, graph: &Graph, params: &PatchParams) -> Result<PatchOperator, PatchError> {
+    check(params)?;
+    let disks = all_disks(graph, mesh.n_vertices(), params.radius, true);
+    from_disks(mesh, &disks, params)
+}
+
+fn check(p: &PatchParams) -> Result<(), PatchError> {
+    if !(p.radius.is_finite() && p.radius > 0.0) {
+        return Err(PatchError::Radius(p.radius));
+    }
+    if p.n_rho == 0 || p.n_theta == 0 {
+        return Err(PatchError::Bins(p.n_rho, p.n_theta));
+    }
+    if let Interpolation::Soft {
+        sigma_rho,
+        sigma_theta,
+        prune,
+    } = p.interpolation
+    {
+        if !(sigma_rho > 0.0 && sigma_theta > 0.0 && (0.0..1.0).contains(&prune)) {
+            return Err(PatchError::Soft(p.interpolation));
+        }
+    }
+    Ok(())
+}
+
+/// The rows of one centre: for each of its Nρ·Nθ bins, (vertex, weight) pairs sorted by vertex.
+struct Rows {
+    counts: Vec<u32>,
+    entries: Vec<(u32, f32)>,
+    outside: usize,
+}
+
+/// Build the operator from precomputed disks with angles.
+pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<PatchOperator, PatchError> {
+    check(params)?;
+    let n = mesh.n_vertices();
+    let areas = mesh.vertex_areas();
+    let per_centre: Vec<Rows> = (0..n)
+        .into_par_iter()
+        .with_min_len(32)
+        .map_init(Vec::new, |scratch: &mut Vec<f64>, i| {
+            let range = disks.offsets[i]..disks.offsets[i + 1];
+            let members = &disks.vertices[range.clone()];
+            let rho = &disks.dist[range.clone()];
+            let theta = &disks.angle[range];
+            match params.interpolation {
+                Interpolation::Soft {
+                    sigma_rho,
+                    sigma_theta,
+                    prune,
+                } => soft_rows(
+                    i as u32,
+                    members,
+                    rho,
+                    theta,
+                    &areas,
+                    params,
+                    (sigma_rho, sigma_theta, prune),
+                    scratch,
+                ),
+                Interpolation::Barycentric => barycentric_rows(i as u32, members, rho, theta, params),
+            }
+        })
+        .collect();
+    let nnz: usize = per_centre.iter().map(|r| r.entries.len()).sum();
+    if nnz > i32::MAX as usize {
+        return Err(PatchError::TooLarge(nnz));
+    }
+    let bins = params.n_rho * params.n_theta;
+    let mut op = PatchOperator {
+        n_rows: n * bins,
+        n_cols: n,
+        indptr: Vec::with_capacity(n * bins + 1),
+        indices: Vec::with_capacity(nnz),
+        data: Vec::with_capacity(nnz),
+        truncated: disks.truncated.clone(),
+        empty: disks.empty.clone(),
+        outside_bins: 0,
+    };
+    op.indptr.push(0);
+    for rows in per_centre {
+        let mut at = op.indices.len() as i32;
+        for c in rows.counts {
+            at += c as i32;
+            op.indptr.push(at);
+        }
+        for (v, w) in rows.entries {
+            op.indices.push(v as i32);
+            op.data.push(w);
+        }
+        op.outside_bins += rows.outside;
+    }
+    Ok(op)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn soft_rows(
+    centre: u32,
+    members: &[u32],
+    rho: &[f64],
+    theta: &[f64],
+    areas: &[f64],
+    p: &PatchParams,
+    (sigma_rho, sigma_theta, prune): (f64, f64, f64),
+    weights: &mut Vec<f64>,
+) -> Rows {
+    let (nr, nt) = (p.n_rho, p.n_theta);
+    let ring = p.radius / nr as f64;
+    let (sr, st) = (sigma_rho * ring, sigma_theta * TAU / nt as f64);
+    let m = members.len();
+    let mut rows = Rows {
+        counts: Vec::with_capacity(nr * nt),
+        entries: Vec::new(),
+        outside: 0,
+    };
+    // Separable memberships: radial (nr × m) and angular (nt × m).
+    weights.clear();
+    weights.resize((nr + nt) * m, 0.0);
+    let (radial, angular) = weights.split_at_mut(nr * m);
+    for (j, (&v, &r)) in members.iter().zip(rho).enumerate() {
+        for b in 0..nr {
+            let dr = r - (b as f64 + 0.5) * ring;
+            radial[b * m + j] = (-(dr * dr) / (sr * sr)).exp() * areas[v as usize];
+        }
+        for t in 0..nt {
+            angular[t * m + j] = if v == centre {
+                1.0
+            } else {
+                let dt = crate::polar::angle_difference(theta[j], TAU * t as f64 / nt as f64);
+                (-(dt * dt) / (st * st)).exp()
+            };
+        }
+    }
+    let mut row: Vec<f64> = vec![0.0; m];
+    for b in 0..nr {
+        for t in 0..nt {
+            let mut max: f64 = 0.0;
+            for j in 0..m {
+                row[j] = radial[b * m + j] * angular[t * m + j];
+                max = max.max(row[j]);
+            }
+            let cut = prune * max;
+            let total: f64 = row.iter().filter(|&&w| w >= cut && w > 0.0).sum();
+            let mut count = 0;
+            if total > 0.0 {
+                for j in 0..m {
+                    if row[j] >= cut && row[j] > 0.0 {
+                        rows.entries.push((members[j], (row[j] / total) as f32));
+                        count += 1;
+                    }
+                }
+            }
+            rows.counts.push(count);
+        }
+    }
+    rows
+}
+
+/// A disk vertex placed in its polar chart, remembering its place in the disk.
+#[derive(Clone, Copy)]
+struct ChartPoint {
+    position: spade::Point2<f64>,
+    member: usize,
+}
+
+impl spade::HasPosition for ChartPoint {
+    type Scalar = f64;
+    fn position(&self) -> spade::Point2<f64> {
+        self.position
+    }
+}
+
+fn barycentric_rows(_centre: u32, members: &[u32], rho: &[f64], theta: &[f64], p: &PatchParams) -> Rows {
+    use spade::{DelaunayTriangulation, FloatTriangulation, Triangulation};
+    let (nr, nt) = (p.n_rho, p.n_theta);
+    let mut rows = Rows {
+        counts: Vec::with_capacity(nr * nt),
+        entries: Vec::new(),
+        outside: 0,
+    };
+    let mut tri: DelaunayTriangulation<ChartPoint> = DelaunayTriangulation::new();
+    for (j, (&r, &t)) in rho.iter().zip(theta).enumerate() {
+        let position = spade::Point2::new(r * t.cos(), r * t.sin());
+        // Coincident chart points (possible on degenerate disks) keep the first vertex.
+        let _ = tri.insert(ChartPoint { position, member: j });
+    }
+    let interpolator = tri.barycentric();
+    let mut weights = Vec::with_capacity(3);
+    let mut bin: Vec<(u32, f32)> = Vec::with_capacity(3);
+    for b in 0..nr {
+        let r = (b as f64 + 0.5) * p.radius / nr as f64;
+        for t in 0..nt {
+            let a = TAU * t as f64 / nt as f64;
+            let q = spade::Point2::new(r * a.cos(), r * a.sin());
+            bin.clear();
+            if tri.num_inner_faces() > 0 {
+                interpolator.get_weights(q, &mut weights);
+                for &(h, w) in &weights {
+                    if w > 0.0 {
+                        bin.push((members[tri.vertex(h).data().member], w as f32));
+                    }
+                }
+            }
+            if bin.is_empty() {
+                rows.outside += 1;
+                if let Some(h) = tri.nearest_neighbor(q) {
+                    bin.push((members[h.data().member], 1.0));
+                }
+            }
+            bin.sort_unstable_by_key(|e| e.0);
+            let sum: f32 = bin.iter().map(|e| e.1).sum();
+            for e in bin.iter_mut() {
+                e.1 /= sum;
+            }
+            rows.counts.push(bin.len() as u32);
+            rows.entries.extend_from_slice(&bin);
+        }
+    }
+    rows
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::{Accept, Mesh};
+
+    fn bumpy_plane(n: usize) -> Mesh {
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                let (x, y) = (i as f64, j as f64);
+                v.push([
+                    x + 0.2 * (y * 0.7).sin(),
+                    y,
+                    0.3 * (x * 0.4).sin() * (y * 0.3).cos(),
+                ]);
+            }
+        }
+        let mut f = Vec::new();
+        for i in 0..n - 1 {
+            for j in 0..n - 1 {
+                let a = (i * n + j) as i64;
+                let (b, c, d) = (a + n as i64, a + 1, a + n as i64 + 1);
+                f.push([a, b, d]);
+                f.push([a, d, c]);
+            }
+        }
+        Mesh::new(&v, &f, Accept::default()).unwrap()
+    }
+
+    fn row_sums(op: &PatchOperator) -> Vec<f64> {
+        op.indptr
+            .windows(2)
+            .map(|w| {
+                op.data[w[0] as usize..w[1] as usize]
+                    .iter()
+                    .map(|&x| x as f64)
+                    .sum()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_row_sums_to_one_for_both_interpolations() {
+        let mesh = bumpy_plane(20);
+        let graph = Graph::new(&mesh);
+        for interpolation in [Interpolation::SOFT, Interpolation::Barycentric] {
+            let p = PatchParams {
+                n_rho: 5,
+                n_theta: 16,
+                radius: 3.0,
+                interpolation,
+            };
+            let op = patch_operator(&mesh, &graph, &p).unwrap();
+            assert_eq!(op.n_rows, 400 * 80);
+            assert_eq!(op.indptr.len(), op.n_rows + 1);
+            for s in row_sums(&op) {
+                assert!((s - 1.0).abs() < 1e-5, "{interpolation:?}: row sum {s}");
+            }
+            for w in op.indptr.windows(2) {
+                let cols = &op.indices[w[0] as usize..w[1] as usize];
+                assert!(cols.windows(2).all(|c| c[0] < c[1]));
+            }
+            assert!(!op.truncated.is_empty(), "the plane has a boundary");
+        }
+    }
+
+    #[test]
+    fn bad_parameters_are_rejected() {
+        let mesh = bumpy_plane(5);
+        let graph = Graph::new(&mesh);
+        let mut p = PatchParams {
+            n_rho: 5,
+            n_theta: 16,
+            radius: f64::NAN,
+            interpolation: Interpolation::SOFT,
+        };
+        assert!(matches!(
+            patch_operator(&mesh, &graph, &p),
+            Err(PatchError::Radius(_))
+        ));
+        p.radius = 1.0;
+        p.n_theta = 0;
+        assert!(matches!(
+            patch_operator(&mesh, &graph, &p),
+            Err(PatchError::Bins(..))
+        ));
+    }
+
+    #[test]
+    fn radius_below_the_shortest_edge_gives_empty_disks() {
+        let mesh = bumpy_plane(6);
+        let graph = Graph::new(&mesh);
+        let p = PatchParams {
+            n_rho: 2,
+            n_theta: 4,
+            radius: 0.1,
+            interpolation: Interpolation::SOFT,
+        };
+        let op = patch_operator(&mesh, &graph, &p).unwrap();
+        assert_eq!(op.empty.len(), 36);
+    }
+}
