@@ -9,7 +9,7 @@
 //!   plane-wave update of the original is not, and it is what makes radii of a few edges usable;
 //! - obtuse angles at C are split as in Kimmel–Sethian: triangles beyond AB are unfolded into
 //!   the plane of (C, A, B) until a vertex W falls inside the acute sector of C, and the two
-//!   virtual triangles (C; A, W) and (C; W, B) replace (C; A, B).
+//!   virtual triangles (C; A, W) and (C; W, B) are added to (C; A, B).
 //!
 //! Distances of the source's one-ring are its edge lengths, which are exact. The engine also
 //! carries the polar angle of each vertex through the same updates ([`crate::polar`]).
@@ -87,16 +87,17 @@ impl Graph {
                     per_vertex[c as usize].push(UpdateTri { a, b, pa, pb });
                     continue;
                 }
+                // The point-source update through AB stays valid at an obtuse corner (it is
+                // exact whenever the ray from the source crosses AB); the split adds the
+                // updates from the vertex W beyond, for sources whose ray does not.
+                per_vertex[c as usize].push(UpdateTri { a, b, pa, pb });
                 match Self::split_obtuse(mesh, f, k, pa, pb, gamma) {
                     Some((w, pw)) => {
                         split += 1;
                         per_vertex[c as usize].push(UpdateTri { a, b: w, pa, pb: pw });
                         per_vertex[c as usize].push(UpdateTri { a: w, b, pa: pw, pb });
                     }
-                    None => {
-                        unsplit += 1;
-                        per_vertex[c as usize].push(UpdateTri { a, b, pa, pb });
-                    }
+                    None => unsplit += 1,
                 }
             }
         }
@@ -306,6 +307,8 @@ const FAR: u8 = 0;
 const TENTATIVE: u8 = 1;
 const FIXED: u8 = 2;
 const ACCEPTED: u8 = 3;
+/// Accepted and exact (the source and its one-ring): never reopened.
+const PINNED: u8 = 4;
 
 /// Reusable per-thread buffers, sized to the mesh, reset in O(touched) between sources.
 pub struct Scratch {
@@ -347,7 +350,7 @@ impl Scratch {
     }
 }
 
-/// One geodesic disk: the vertices within the radius, in the order they were accepted.
+/// One geodesic disk: the vertices within the radius, in the order they were first reached.
 #[derive(Clone, Debug, Default)]
 pub struct Disk {
     pub vertices: Vec<u32>,
@@ -360,33 +363,35 @@ pub struct Disk {
 
 /// Propagate from `source` until the front passes `radius` (mesh units; infinity for the whole
 /// component). With `with_angles`, also the polar angle of every accepted vertex.
+///
+/// An accepted vertex is reopened when a later update lowers its distance by more than a
+/// relative 1e-9: across the slivers of real meshes a vertex can be closer than the two
+/// vertices that update it, and its own dependents must then be updated again. The source and
+/// its one-ring are exact and never reopened.
 pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch: &mut Scratch) -> Disk {
     scratch.reset();
-    let mut disk = Disk::default();
     scratch.set(source, 0.0, 0.0, FIXED);
     for &(j, l, a) in graph.ring_of(source) {
         scratch.set(j, l, a, FIXED);
     }
     while let Some(Entry(d, u)) = scratch.heap.pop() {
         let ui = u as usize;
-        if scratch.state[ui] == ACCEPTED || d > scratch.dist[ui] {
+        if scratch.state[ui] >= ACCEPTED || d > scratch.dist[ui] {
             continue;
         }
         if d > radius {
             break;
         }
-        scratch.state[ui] = ACCEPTED;
-        disk.vertices.push(u);
-        disk.dist.push(d);
-        if with_angles {
-            disk.angle.push(scratch.angle[ui]);
-        }
-        disk.truncated |= graph.on_boundary[ui];
+        scratch.state[ui] = if scratch.state[ui] == FIXED {
+            PINNED
+        } else {
+            ACCEPTED
+        };
         for dep in graph.deps_of(u) {
             let c = dep.vertex;
             let ci = c as usize;
             let st = scratch.state[ci];
-            if st == ACCEPTED || st == FIXED {
+            if st == FIXED || st == PINNED {
                 continue;
             }
             let mut best = scratch.dist[ci];
@@ -399,10 +404,6 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                 if t.a != u && t.b != u {
                     continue;
                 }
-                let (sa, sb) = (scratch.state[t.a as usize], scratch.state[t.b as usize]);
-                if sa != ACCEPTED || sb != ACCEPTED {
-                    continue;
-                }
                 if t.a == source || t.b == source {
                     // A virtual link to the centre: the straight line in the unfolding is the
                     // geodesic, and the angle is measured at the centre itself.
@@ -411,6 +412,10 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                         best = tc;
                         best_angle = angle;
                     }
+                    continue;
+                }
+                let (sa, sb) = (scratch.state[t.a as usize], scratch.state[t.b as usize]);
+                if sa < ACCEPTED || sb < ACCEPTED {
                     continue;
                 }
                 let (ta, tb) = (scratch.dist[t.a as usize], scratch.dist[t.b as usize]);
@@ -427,9 +432,26 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                     }
                 }
             }
-            if best < scratch.dist[ci] {
+            let bound = if st == ACCEPTED {
+                scratch.dist[ci] * (1.0 - 1e-9)
+            } else {
+                scratch.dist[ci]
+            };
+            if best < bound {
                 scratch.set(c, best, best_angle, TENTATIVE);
             }
+        }
+    }
+    let mut disk = Disk::default();
+    for &v in &scratch.touched {
+        let vi = v as usize;
+        if scratch.state[vi] >= ACCEPTED && scratch.dist[vi] <= radius {
+            disk.vertices.push(v);
+            disk.dist.push(scratch.dist[vi]);
+            if with_angles {
+                disk.angle.push(scratch.angle[vi]);
+            }
+            disk.truncated |= graph.on_boundary[vi];
         }
     }
     disk
@@ -587,7 +609,6 @@ mod tests {
         let mut scratch = Scratch::new(mesh.n_vertices());
         let disk = march(&graph, 7 * 15 + 7, 2.5, true, &mut scratch);
         assert!(disk.dist.iter().all(|&d| d <= 2.5));
-        assert!(disk.dist.windows(2).all(|w| w[0] <= w[1]));
         assert!(!disk.truncated);
         assert!(disk.vertices.len() > 12);
         // Reuse of the scratch gives the same answer.

@@ -8,10 +8,11 @@
 //!   exp(−(ρ_ij − ρ_r)²/σ_ρ²) · exp(−(θ_ij ⊖ θ_t)²/σ_θ²) · a_j (a_j its area), weights below
 //!   `prune` times the row's largest are dropped, and each row is normalised to sum 1. The
 //!   centre (ρ = 0, no angle) contributes to every angular bin alike.
-//! - `Barycentric`: the disk is laid out in the plane at (ρ cos θ, ρ sin θ), Delaunay
-//!   triangulated (spade), and each bin centre takes the three barycentric weights of the
-//!   triangle that contains it; a centre outside the triangulated disk (a truncated or too
-//!   small disk) takes its nearest disk vertex and is counted.
+//! - `Barycentric`: the disk, marched two mean edge lengths beyond ρ₀ so that its rim is
+//!   covered, is laid out in the plane at (ρ cos θ, ρ sin θ), Delaunay triangulated (spade),
+//!   and each bin centre takes the three barycentric weights of the triangle that contains
+//!   it; a centre outside the triangulated disk (a disk cut by a boundary) takes its nearest
+//!   disk vertex and is counted.
 //!
 //! Ring centres are ρ_r = (r + ½)·ρ₀/Nρ and ray directions θ_t = 2π·t/Nθ.
 
@@ -88,7 +89,19 @@ pub struct PatchOperator {
 /// Build the patch operator of `mesh` (with its fast-marching `graph`).
 pub fn patch_operator(mesh: &Mesh, graph: &Graph, params: &PatchParams) -> Result<PatchOperator, PatchError> {
     check(params)?;
-    let disks = all_disks(graph, mesh.n_vertices(), params.radius, true);
+    // Barycentric bins near the rim need the triangles that straddle it: march two mean
+    // edge lengths further, so only disks cut by a boundary leave bins uncovered.
+    let reach = match params.interpolation {
+        Interpolation::Soft { .. } => params.radius,
+        Interpolation::Barycentric => params.radius + 2.0 * mesh.mean_edge_length(),
+    };
+    let mut disks = all_disks(graph, mesh.n_vertices(), reach, true);
+    if reach > params.radius {
+        // Empty and truncated mean the same as for soft disks: judged within the radius.
+        let within = all_disks(graph, mesh.n_vertices(), params.radius, false);
+        disks.truncated = within.truncated;
+        disks.empty = within.empty;
+    }
     from_disks(mesh, &disks, params)
 }
 

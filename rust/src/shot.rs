@@ -42,10 +42,12 @@ use crate::mesh::Mesh;
 use glam::DVec3;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
-use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
 
 /// Fewest support vertices (other than the vertex itself) for a descriptor to be computed.
 pub const MIN_SUPPORT: usize = 5;
+
+/// Most cosine bins [`ShotParams::n_bins`] may ask for.
+pub const MAX_BINS: usize = 1024;
 
 /// Number of spatial volumes: 8 azimuth sectors × 2 hemispheres × 2 radial shells.
 const N_VOLUMES: usize = 32;
@@ -56,7 +58,7 @@ pub struct ShotParams {
     /// Support radius `R`, absolute, in mesh units (for example metres). Must be finite, > 0.
     pub radius: f64,
     /// Number of cosine bins in PCL's convention: each volume's histogram has `n_bins + 1`
-    /// bins (10 → 352-d descriptors, 16 → 544-d). Must be ≥ 1.
+    /// bins (10 → 352-d descriptors, 16 → 544-d). Must be in `1..=MAX_BINS`.
     pub n_bins: usize,
 }
 
@@ -70,7 +72,7 @@ impl ShotParams {
         if !(self.radius.is_finite() && self.radius > 0.0) {
             return Err(ShotError::InvalidRadius(self.radius));
         }
-        if self.n_bins == 0 {
+        if self.n_bins == 0 || self.n_bins > MAX_BINS {
             return Err(ShotError::InvalidBins(self.n_bins));
         }
         Ok(())
@@ -83,8 +85,8 @@ pub enum ShotError {
     /// The support radius is zero, negative, NaN or infinite.
     #[error("SHOT support radius must be finite and positive, got {0}")]
     InvalidRadius(f64),
-    /// `n_bins` is zero.
-    #[error("SHOT needs at least one cosine bin (n_bins >= 1), got {0}")]
+    /// `n_bins` is zero or above [`MAX_BINS`].
+    #[error("SHOT n_bins must be in 1..={MAX_BINS}, got {0}")]
     InvalidBins(usize),
     /// A vertex coordinate is NaN or infinite (index: the first such vertex).
     #[error("vertex {0} has a NaN or infinite coordinate")]
@@ -165,7 +167,7 @@ pub fn shot(mesh: &Mesh, params: &ShotParams) -> Result<ShotResult, ShotError> {
         .for_each_init(
             || {
                 let scratch = tree.create_scratch::<SquaredEuclidean<f64>>();
-                (Vec::<(u32, f64)>::with_capacity(256), vec![0.0f64; dim], scratch)
+                (Vec::<Neighbour>::with_capacity(512), vec![0.0f64; dim], scratch)
             },
             |(nbrs, hist, scratch), (i, (out, ok))| {
                 nbrs.clear();
@@ -173,7 +175,7 @@ pub fn shot(mesh: &Mesh, params: &ShotParams) -> Result<ShotResult, ShotError> {
                     .within::<SquaredEuclidean<f64>>(r2)
                     .unsorted()
                     .with_scratch(scratch)
-                    .visit(|hit| nbrs.push((hit.item, hit.distance)));
+                    .visit(|hit| support.push(i, hit.item as usize, nbrs));
                 *ok = support.describe(i, nbrs, hist, out);
             },
         );
@@ -198,6 +200,17 @@ struct Frame {
     z: DVec3,
 }
 
+/// One support point as seen from the centre vertex.
+#[derive(Clone, Copy, Debug)]
+struct Neighbour {
+    /// Offset from the centre, `pᵢ - p`, mesh units.
+    v: DVec3,
+    /// Distance `|pᵢ - p|`, mesh units.
+    d: f64,
+    /// Unit normal at `pᵢ`.
+    n: DVec3,
+}
+
 /// Everything a vertex's descriptor reads, shared by all threads.
 struct Support<'a> {
     points: &'a [DVec3],
@@ -207,20 +220,29 @@ struct Support<'a> {
 }
 
 impl Support<'_> {
-    /// Squared distance below which a support vertex counts as the centre itself.
-    fn coincident2(&self) -> f64 {
-        let eps = 1e-10 * self.radius;
-        eps * eps
+    /// Append vertex `j` to the support of vertex `i` unless it sits at the centre itself
+    /// (distance at most `1e-10 R`), where its direction is undefined.
+    #[inline]
+    fn push(&self, i: usize, j: usize, nbrs: &mut Vec<Neighbour>) {
+        let v = self.points[j] - self.points[i];
+        let d = v.length();
+        if d > 1e-10 * self.radius {
+            nbrs.push(Neighbour {
+                v,
+                d,
+                n: self.normals[j],
+            });
+        }
     }
 
     /// Write the unit-norm descriptor of vertex `i` into `out` (which must hold zeros), given
-    /// its support `nbrs` (vertex index, squared distance). `hist` is scratch of length `dim`.
-    /// Returns false, leaving `out` zero, when the support is too sparse or degenerate.
-    fn describe(&self, i: usize, nbrs: &[(u32, f64)], hist: &mut [f64], out: &mut [f32]) -> bool {
+    /// its support `nbrs` (centre excluded). `hist` is scratch of length `dim`. Returns false,
+    /// leaving `out` zero, when the support is too sparse or degenerate.
+    fn describe(&self, i: usize, nbrs: &[Neighbour], hist: &mut [f64], out: &mut [f32]) -> bool {
         let Some(frame) = self.frame(i, nbrs) else {
             return false;
         };
-        self.accumulate(i, nbrs, &frame, hist);
+        self.accumulate(nbrs, &frame, hist);
         let norm = hist.iter().map(|h| h * h).sum::<f64>().sqrt();
         if norm <= 0.0 || !norm.is_finite() {
             return false;
@@ -232,25 +254,20 @@ impl Support<'_> {
         true
     }
 
-    /// The local reference frame of vertex `i`, or `None` when fewer than [`MIN_SUPPORT`]
-    /// other vertices are in the support or the weighted covariance vanishes.
-    fn frame(&self, i: usize, nbrs: &[(u32, f64)]) -> Option<Frame> {
-        let p = self.points[i];
-        let r = self.radius;
-        let eps2 = self.coincident2();
-        let others = nbrs.iter().filter(|&&(_, d2)| d2 > eps2).count();
-        if others < MIN_SUPPORT {
+    /// The local reference frame of vertex `i` from its support `nbrs` (centre excluded), or
+    /// `None` when it has fewer than [`MIN_SUPPORT`] points or the covariance vanishes.
+    fn frame(&self, i: usize, nbrs: &[Neighbour]) -> Option<Frame> {
+        if nbrs.len() < MIN_SUPPORT {
             return None;
         }
-        // Weighted covariance about p (not about the centroid), upper triangle.
+        let r = self.radius;
+        // Weighted covariance about the centre (not about the centroid), upper triangle. The
+        // centre itself adds weight R and nothing else.
         let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        let mut wsum = 0.0;
-        for &(j, d2) in nbrs {
-            let w = r - d2.sqrt();
-            if w <= 0.0 {
-                continue;
-            }
-            let v = self.points[j as usize] - p;
+        let mut wsum = r;
+        for nb in nbrs {
+            let w = (r - nb.d).max(0.0);
+            let v = nb.v;
             xx += w * v.x * v.x;
             xy += w * v.x * v.y;
             xz += w * v.x * v.z;
@@ -258,9 +275,6 @@ impl Support<'_> {
             yz += w * v.y * v.z;
             zz += w * v.z * v.z;
             wsum += w;
-        }
-        if wsum <= 0.0 {
-            return None;
         }
         let m = [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]].map(|row| row.map(|c| c / wsum));
         let (vals, vecs) = sym_eigen3(m);
@@ -270,40 +284,30 @@ impl Support<'_> {
         let mut x = vecs[2];
         let mut z = vecs[0];
 
-        // x: majority of the projections, ties broken by the weighted first moment.
-        let (mut pos, mut neg, mut moment_x, mut moment_z) = (0usize, 0usize, 0.0, 0.0);
-        let mut normal_z = 0.0;
-        for &(j, d2) in nbrs {
-            let w = (r - d2.sqrt()).max(0.0);
-            let v = self.points[j as usize] - p;
-            let t = v.dot(x);
-            if t > 0.0 {
-                pos += 1;
-            } else if t < 0.0 {
-                neg += 1;
-            }
-            moment_x += w * t;
-            moment_z += w * v.dot(z);
-            normal_z += w * self.normals[j as usize].dot(z);
+        let (mut pos_x, mut neg_x, mut pos_z, mut neg_z) = (0usize, 0usize, 0usize, 0usize);
+        let (mut moment_x, mut moment_z) = (0.0, 0.0);
+        let mut normal_z = r * self.normals[i].dot(z);
+        for nb in nbrs {
+            let w = (r - nb.d).max(0.0);
+            let (tx, tz) = (nb.v.dot(x), nb.v.dot(z));
+            pos_x += (tx > 0.0) as usize;
+            neg_x += (tx < 0.0) as usize;
+            pos_z += (tz > 0.0) as usize;
+            neg_z += (tz < 0.0) as usize;
+            moment_x += w * tx;
+            moment_z += w * tz;
+            normal_z += w * nb.n.dot(z);
         }
-        if neg > pos || (neg == pos && moment_x < 0.0) {
+        // x: majority of the projections, ties broken by the weighted first moment.
+        if neg_x > pos_x || (neg_x == pos_x && moment_x < 0.0) {
             x = -x;
         }
-        // z: along the weighted sum of the support normals; the paper's majority vote only
-        // when that sum is exactly zero.
+        // z: along the weighted sum of the normals; the paper's majority vote only when that
+        // sum is exactly zero.
         let flip_z = if normal_z != 0.0 {
             normal_z < 0.0
         } else {
-            let (mut pos, mut neg) = (0usize, 0usize);
-            for &(j, _) in nbrs {
-                let t = (self.points[j as usize] - p).dot(z);
-                if t > 0.0 {
-                    pos += 1;
-                } else if t < 0.0 {
-                    neg += 1;
-                }
-            }
-            neg > pos || (neg == pos && moment_z < 0.0)
+            neg_z > pos_z || (neg_z == pos_z && moment_z < 0.0)
         };
         if flip_z {
             z = -z;
@@ -313,55 +317,121 @@ impl Support<'_> {
         Some(Frame { x, y, z })
     }
 
-    /// Add every support point of vertex `i` to the raw histograms `hist` (zeroed first):
-    /// each point other than the centre adds total weight 1, spread over 16 bins.
-    fn accumulate(&self, i: usize, nbrs: &[(u32, f64)], f: &Frame, hist: &mut [f64]) {
+    /// Raw histograms (zeroed first) of the support `nbrs` in `frame`: each point adds total
+    /// weight 1, spread over 2 cosine bins × 2 azimuth sectors × 2 shells × 2 hemispheres.
+    fn accumulate(&self, nbrs: &[Neighbour], f: &Frame, hist: &mut [f64]) {
         hist.fill(0.0);
-        let p = self.points[i];
         let nb = self.n_bins;
         let stride = nb + 1;
         let nbf = nb as f64;
+        let nb_top = nb as i32 - 1; // n_bins <= MAX_BINS
         let inv_r = 1.0 / self.radius;
-        let eps2 = self.coincident2();
-        for &(j, d2) in nbrs {
-            if d2 <= eps2 {
-                continue;
-            }
-            let j = j as usize;
-            let v = self.points[j] - p;
-            let (lx, ly, lz) = (v.dot(f.x), v.dot(f.y), v.dot(f.z));
+        for s in nbrs {
+            let (lx, ly, lz) = (s.v.dot(f.x), s.v.dot(f.y), s.v.dot(f.z));
 
             // Cosine bin: centres at t = 0..=nb.
-            let c = self.normals[j].dot(f.z).clamp(-1.0, 1.0);
+            let c = s.n.dot(f.z).clamp(-1.0, 1.0);
             let t = 0.5 * (1.0 + c) * nbf;
-            let c0 = (t.floor() as usize).min(nb - 1);
+            let c0 = (t as i32).min(nb_top);
             let fc = t - c0 as f64;
+            let c0 = c0 as usize;
 
             // Radial shell: centres at R/4 and 3R/4.
-            let wr1 = (2.0 * d2.sqrt() * inv_r - 0.5).clamp(0.0, 1.0);
-            // Hemisphere: centres at elevation -45° and +45°.
-            let elevation = lz.atan2((lx * lx + ly * ly).sqrt());
-            let we1 = (elevation / FRAC_PI_2 + 0.5).clamp(0.0, 1.0);
-            // Azimuth sector: centres at 22.5° + 45° k, circular.
-            let u = ly.atan2(lx) / FRAC_PI_4 - 0.5;
-            let uf = u.floor();
-            let wa1 = u - uf;
-            let a0 = (uf as i64).rem_euclid(8) as usize;
+            let wr1 = (2.0 * s.d * inv_r - 0.5).clamp(0.0, 1.0);
+            // Hemisphere: centres at elevation -45° and +45°, i.e. ∓1/2 in quarter turns;
+            // beyond them the weight is clamped, so the angle is only needed for |lz| < ρ.
+            let (alz, rho) = (lz.abs(), (lx * lx + ly * ly).sqrt());
+            let we1 = if alz < rho {
+                let e = atan_ratio_quarter_turns(alz, rho);
+                if lz < 0.0 {
+                    0.5 - e
+                } else {
+                    0.5 + e
+                }
+            } else if lz > 0.0 {
+                1.0
+            } else {
+                0.0
+            };
+            // Azimuth sector: centres at 22.5° + 45° k (k + 1/2 in units of 45°), circular.
+            // The shift by 8 keeps u positive, so truncation is the floor.
+            let u = 2.0 * atan2_quarter_turns(ly, lx) + 7.5;
+            let k = u as i32;
+            let wa1 = u - k as f64;
+            let a0 = (k & 7) as usize;
             let a1 = (a0 + 1) & 7;
 
+            let wc = [1.0 - fc, fc];
             for (a, wa) in [(a0, 1.0 - wa1), (a1, wa1)] {
                 for (shell, wr) in [(0, 1.0 - wr1), (1, wr1)] {
-                    for (hemi, we) in [(0, 1.0 - we1), (1, we1)] {
-                        let w = wa * wr * we;
-                        let base = (4 * a + 2 * shell + hemi) * stride + c0;
-                        hist[base] += w * (1.0 - fc);
-                        hist[base + 1] += w * fc;
-                    }
+                    let war = wa * wr;
+                    let base = (4 * a + 2 * shell) * stride + c0;
+                    let (lo, hi) = (war * (1.0 - we1), war * we1);
+                    hist[base] += lo * wc[0];
+                    hist[base + 1] += lo * wc[1];
+                    hist[base + stride] += hi * wc[0];
+                    hist[base + stride + 1] += hi * wc[1];
                 }
             }
         }
     }
 }
+
+/// `atan2(y, x)` in quarter turns (units of 90°), in `[-2, 2]`, absolute error below 1e-11
+/// (the negative x axis may come out as either `2` or `-2`). Zero for the origin.
+#[inline]
+fn atan2_quarter_turns(y: f64, x: f64) -> f64 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let steep = ay > ax;
+    let (lo, hi) = if steep { (ax, ay) } else { (ay, ax) };
+    if hi == 0.0 {
+        return 0.0;
+    }
+    let mut a = atan_ratio_quarter_turns(lo, hi);
+    if steep {
+        a = 1.0 - a;
+    }
+    if x < 0.0 {
+        a = 2.0 - a;
+    }
+    if y < 0.0 {
+        -a
+    } else {
+        a
+    }
+}
+
+/// `atan(lo / hi)` in quarter turns, in `[0, 1/2]`, for `0 ≤ lo ≤ hi`, `hi > 0`.
+///
+/// Above `tan(π/8)` the identity `atan q = π/4 + atan((q - 1)/(q + 1))` brings the argument
+/// into `|x| ≤ tan(π/8)`, where `atan x = x · P(x²)` with `P` of degree 6 ([`ATAN_POLY`]).
+#[inline]
+fn atan_ratio_quarter_turns(lo: f64, hi: f64) -> f64 {
+    const TAN_PI_8: f64 = 0.414_213_562_373_095_03;
+    let (num, den, base) = if lo > TAN_PI_8 * hi {
+        (lo - hi, lo + hi, 0.5)
+    } else {
+        (lo, hi, 0.0)
+    };
+    let x = num / den;
+    let s = x * x;
+    let (s2, c) = (s * s, &ATAN_POLY);
+    // Estrin's scheme: shorter dependency chains than Horner's.
+    let p = (c[0] + c[1] * s) + s2 * ((c[2] + c[3] * s) + s2 * ((c[4] + c[5] * s) + s2 * c[6]));
+    base + x * p
+}
+
+/// Monomial coefficients (in `s = x²`) of `atan(√s) / √s · 2/π` on `s ∈ [0, (√2 - 1)²]`: the
+/// degree-6 Chebyshev interpolant, converted exactly. Maximum error of `x · P(x²)`: 5e-12.
+const ATAN_POLY: [f64; 7] = [
+    0.6366197723542935,
+    -0.21220658311494273,
+    0.1273232280768371,
+    -0.09091973922535923,
+    0.07028953257871963,
+    -0.05385235498369581,
+    0.03000385994269778,
+];
 
 /// Eigen-decomposition of a symmetric 3×3 matrix by cyclic Jacobi rotations.
 ///
@@ -584,6 +654,23 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(e, ShotError::InvalidBins(0));
+        let e = shot(
+            &mesh,
+            &ShotParams {
+                radius: 0.3,
+                n_bins: MAX_BINS + 1,
+            },
+        )
+        .unwrap_err();
+        assert_eq!(e, ShotError::InvalidBins(MAX_BINS + 1));
+        assert!(shot(
+            &mesh,
+            &ShotParams {
+                radius: 0.3,
+                n_bins: 1
+            }
+        )
+        .is_ok());
         let mut broken = mesh.clone();
         broken.vertices[3].y = f64::NAN;
         let e = shot(
@@ -717,13 +804,12 @@ mod tests {
         let r2 = 0.09;
         let mut hist = vec![0.0; shot_dim(10)];
         for (i, &p) in mesh.vertices.iter().enumerate() {
-            let nbrs: Vec<(u32, f64)> = mesh
-                .vertices
-                .iter()
-                .enumerate()
-                .map(|(j, q)| (j as u32, (*q - p).length_squared()))
-                .filter(|&(_, d2)| d2 <= r2)
-                .collect();
+            let mut nbrs = Vec::new();
+            for (j, q) in mesh.vertices.iter().enumerate() {
+                if (*q - p).length_squared() <= r2 {
+                    support.push(i, j, &mut nbrs);
+                }
+            }
             let fr = support.frame(i, &nbrs).unwrap();
             for (a, b) in [(fr.x, fr.y), (fr.y, fr.z), (fr.z, fr.x)] {
                 assert!(a.dot(b).abs() < 1e-12);
@@ -732,9 +818,9 @@ mod tests {
             assert!((fr.x.cross(fr.y) - fr.z).length() < 1e-12, "right-handed");
             assert!(fr.z.dot(normals[i]) > 0.5, "z follows the outward normal at {i}");
             // Each support point other than the centre adds mass 1.
-            support.accumulate(i, &nbrs, &fr, &mut hist);
+            support.accumulate(&nbrs, &fr, &mut hist);
             let mass: f64 = hist.iter().sum();
-            assert!((mass - (nbrs.len() - 1) as f64).abs() < 1e-9);
+            assert!((mass - nbrs.len() as f64).abs() < 1e-9);
             assert!(hist.iter().all(|&h| h >= 0.0));
         }
     }
@@ -769,6 +855,30 @@ mod tests {
                     assert_eq!(x, 0.0, "vertex {i} bin {b}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn fast_atan2_matches_std() {
+        let mut rng = Rng(5);
+        let mut pts: Vec<(f64, f64)> = (0..100_000).map(|_| (rng.signed(), rng.signed())).collect();
+        for a in [0.0, -0.0, 1.0, -1.0, 1e-300, 3.0] {
+            for b in [0.0, -0.0, 1.0, -1.0, 1e-300, 3.0] {
+                pts.push((a, b));
+            }
+        }
+        for (y, x) in pts {
+            let want = if x == 0.0 && y == 0.0 {
+                0.0
+            } else {
+                y.atan2(x) / std::f64::consts::FRAC_PI_2
+            };
+            let got = atan2_quarter_turns(y, x);
+            // ±2 are the same direction (the negative x axis).
+            let err = (got - want)
+                .abs()
+                .min((got.abs() - 2.0).abs() + (want.abs() - 2.0).abs());
+            assert!(err < 1e-11, "atan2({y}, {x}): {got} vs {want}");
         }
     }
 

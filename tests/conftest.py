@@ -1,0 +1,56 @@
+"""Shared fixtures: shapes the project makes itself, and the benchmark data when present."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def data_root() -> Path:
+    """``$SHAPECORR_DATA`` or ``../shared/data`` beside the checkout."""
+    return Path(os.environ.get("SHAPECORR_DATA", REPO.parent / "shared" / "data"))
+
+
+FAUST_000 = data_root() / "MPI-FAUST" / "training" / "registrations" / "tr_reg_000.ply"
+
+
+@pytest.fixture(scope="session")
+def faust_path() -> Path:
+    if not FAUST_000.is_file():
+        pytest.skip(f"FAUST data not found at {FAUST_000}")
+    return FAUST_000
+
+
+def sphere(subdivisions: int = 4, radius: float = 1.0):
+    s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)
+
+
+def bumpy_ellipsoid(subdivisions: int = 4, seed: int = 0):
+    """A smooth closed surface without symmetries: an ellipsoid with a few bumps."""
+    v, f = sphere(subdivisions)
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(4, 3))
+    centres /= np.linalg.norm(centres, axis=1, keepdims=True)
+    bump = sum(0.15 * np.exp(-8 * np.sum((v - c) ** 2, axis=1)) for c in centres)
+    v = v * (1 + bump)[:, None] * np.array([1.0, 0.7, 0.5])
+    return v, f
+
+
+def flat_grid(n: int = 25, jitter: float = 0.25, seed: int = 0):
+    """A jittered planar grid in z = 0, unit spacing, counter-clockwise seen from +z."""
+    rng = np.random.default_rng(seed)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    v = np.stack([i.ravel(), j.ravel(), np.zeros(n * n)], axis=1).astype(np.float64)
+    inner = (i.ravel() > 0) & (i.ravel() < n - 1) & (j.ravel() > 0) & (j.ravel() < n - 1)
+    v[inner, :2] += rng.uniform(-jitter, jitter, size=(inner.sum(), 2))
+    a = (i[:-1, :-1] * n + j[:-1, :-1]).ravel()
+    b, c, d = a + n, a + 1, a + n + 1
+    f = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
+    return v, f

@@ -1,0 +1,124 @@
+"""Patch operators: layout, normalisation, what they do to simple functions, zero-copy hand-off."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import bumpy_ellipsoid, flat_grid, sphere
+
+import shapecorr_rs as sc
+
+
+@pytest.fixture(scope="module")
+def ellipsoid():
+    return sc.Mesh(*bumpy_ellipsoid(4))
+
+
+@pytest.mark.parametrize("interpolation", ["soft", "barycentric"])
+def test_patch_rows_sum_to_one(ellipsoid, interpolation):
+    op = ellipsoid.patch_operator(0.05, interpolation=interpolation)
+    n = ellipsoid.n_vertices
+    assert op.matrix.shape == (n * 80, n)
+    assert op.matrix.indices.dtype == np.int32 and op.matrix.data.dtype == np.float32
+    np.testing.assert_allclose(op.matrix.sum(axis=1), 1.0, atol=1e-5)
+    assert np.all(op.matrix.data > 0)
+    assert op.truncated.size == 0 and op.empty.size == 0
+
+
+@pytest.mark.parametrize("interpolation", ["soft", "barycentric"])
+def test_constant_function_gives_constant_patches(ellipsoid, interpolation):
+    op = ellipsoid.patch_operator(0.05, interpolation=interpolation)
+    patches = op.apply(np.full((ellipsoid.n_vertices, 2), 3.5))
+    assert patches.shape == (ellipsoid.n_vertices, 5, 16, 2)
+    np.testing.assert_allclose(patches, 3.5, rtol=1e-5)
+
+
+def interior(v, margin):
+    lo, hi = v[:, :2].min(0) + margin, v[:, :2].max(0) - margin
+    return np.where(np.all((v[:, :2] > lo) & (v[:, :2] < hi), axis=1))[0]
+
+
+def test_barycentric_patches_of_a_linear_function_are_exact_sinusoids():
+    # On a plane the polar chart is an isometry, so barycentric interpolation of a linear
+    # function is exact: ring r of the patch at i is f(x_i) + rho_r |grad f| cos(theta_t + phase).
+    v, f = flat_grid(31, jitter=0.25)
+    m = sc.Mesh(v, f)
+    radius = 3.0
+    op = m.patch_operator(radius, "absolute", interpolation="barycentric")
+    g = np.array([0.6, -0.8])  # unit gradient
+    fun = v[:, :2] @ g + 2.0
+    patches = op.apply(fun)
+    theta = 2 * np.pi * np.arange(16) / 16
+    basis = np.stack([np.ones(16), np.cos(theta), np.sin(theta)], 1)
+    for i in interior(v, radius + 1)[::7]:
+        for r in range(5):
+            rho = (r + 0.5) * radius / 5
+            coef, *_ = np.linalg.lstsq(basis, patches[i, r], rcond=None)
+            assert coef[0] == pytest.approx(fun[i], abs=1e-3)
+            assert np.hypot(coef[1], coef[2]) == pytest.approx(rho, rel=0.02)
+            np.testing.assert_allclose(basis @ coef, patches[i, r], atol=0.02 * rho + 1e-3)
+
+
+def test_soft_patches_of_a_linear_function_are_centred_smoothed_sinusoids():
+    v, f = flat_grid(31, jitter=0.25)
+    m = sc.Mesh(v, f)
+    radius = 3.0
+    op = m.patch_operator(radius, "absolute", interpolation="soft")
+    fun = v[:, 0] - 0.5 * v[:, 1]
+    patches = op.apply(fun)
+    theta = 2 * np.pi * np.arange(16) / 16
+    for i in interior(v, radius + 1)[::7]:
+        outer = patches[i, 4]
+        # Mean over a ring ≈ the centre value; the variation follows a single period.
+        assert outer.mean() == pytest.approx(fun[i], abs=0.15 * radius)
+        spectrum = np.abs(np.fft.rfft(outer - outer.mean()))
+        assert spectrum[1] > 5 * spectrum[2:].max()
+
+
+def test_empty_and_truncated_disks_are_counted_and_listed():
+    v, f = flat_grid(8, jitter=0.0)
+    m = sc.Mesh(v, f)
+    tiny = m.patch_operator(0.5, "absolute")
+    assert tiny.empty.size == m.n_vertices  # no neighbour closer than 1
+    np.testing.assert_allclose(tiny.matrix.sum(axis=1), 1.0, atol=1e-6)
+    op = m.patch_operator(2.0, "absolute")
+    assert set(m.boundary_vertices.tolist()) <= set(op.truncated.tolist())
+    bary = m.patch_operator(2.0, "absolute", interpolation="barycentric")
+    assert bary.outside_bins > 0  # bins beyond the boundary had no triangle
+
+
+def test_operator_hands_off_without_copies():
+    m = sc.Mesh(*sphere(3))
+    raw = m._native.patch_operator(0.3, 5, 16, "soft", 1.0, 1.0, 0.01, None)
+    mat = sp.csr_array((raw["data"], raw["indices"], raw["indptr"]), shape=raw["shape"])
+    assert np.shares_memory(mat.data, raw["data"])
+    assert np.shares_memory(mat.indices, raw["indices"])
+    assert np.shares_memory(mat.indptr, raw["indptr"])
+    op = m.patch_operator(0.1)
+    torch = pytest.importorskip("torch")
+    t = op.to_torch()
+    assert t.layout == torch.sparse_csr
+    assert t.col_indices().data_ptr() == op.matrix.indices.ctypes.data
+    assert t.values().data_ptr() == op.matrix.data.ctypes.data
+    x = np.random.default_rng(0).normal(size=(m.n_vertices, 3)).astype(np.float32)
+    np.testing.assert_allclose((t @ torch.from_numpy(x)).numpy(), op.matrix @ x, rtol=1e-5, atol=1e-6)
+
+
+def test_bad_parameters_raise_clear_errors():
+    m = sc.Mesh(*sphere(1))
+    with pytest.raises(ValueError, match="interpolation"):
+        m.patch_operator(0.1, interpolation="nearest")
+    with pytest.raises(ValueError, match="n_rho"):
+        m.patch_operator(0.1, n_rho=0)
+    with pytest.raises(ValueError, match="prune"):
+        m.patch_operator(0.1, prune=1.5)
+
+
+def test_faust_soft_operator_at_one_percent(faust_path):
+    m = sc.load_mesh(faust_path)
+    op = m.patch_operator()
+    assert op.matrix.shape == (6890 * 80, 6890)
+    np.testing.assert_allclose(op.matrix.sum(axis=1), 1.0, atol=1e-5)
+    # FAUST has long edges in places: disks of 1 % of the diameter can hold only their centre.
+    assert op.empty.size < 0.1 * m.n_vertices
