@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import bumpy_ellipsoid, flat_grid, sphere
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import shapecorr_rs as sc
+from conftest import bumpy_ellipsoid, flat_grid, sphere
 
 
 def great_circle(v, i, j):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import sphere
 
 import shapecorr_rs as sc
+from conftest import sphere
 from shapecorr_rs import MeshError
 
 

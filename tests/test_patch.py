@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from conftest import bumpy_ellipsoid, flat_grid, sphere
 
 import shapecorr_rs as sc
+from conftest import bumpy_ellipsoid, flat_grid, sphere
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,6 @@ def test_soft_patches_of_a_linear_function_are_centred_smoothed_sinusoids():
     op = m.patch_operator(radius, "absolute", interpolation="soft")
     fun = v[:, 0] - 0.5 * v[:, 1]
     patches = op.apply(fun)
-    theta = 2 * np.pi * np.arange(16) / 16
     for i in interior(v, radius + 1)[::7]:
         outer = patches[i, 4]
         # Mean over a ring ≈ the centre value; the variation follows a single period.
@@ -102,7 +101,9 @@ def test_operator_hands_off_without_copies():
     assert t.col_indices().data_ptr() == op.matrix.indices.ctypes.data
     assert t.values().data_ptr() == op.matrix.data.ctypes.data
     x = np.random.default_rng(0).normal(size=(m.n_vertices, 3)).astype(np.float32)
-    np.testing.assert_allclose((t @ torch.from_numpy(x)).numpy(), op.matrix @ x, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        (t @ torch.from_numpy(x)).numpy(), op.matrix @ x, rtol=1e-5, atol=1e-6
+    )
 
 
 def test_bad_parameters_raise_clear_errors():

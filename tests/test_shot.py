@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import bumpy_ellipsoid
 from scipy.spatial.transform import Rotation
 
 import shapecorr_rs as sc
+from conftest import bumpy_ellipsoid
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,9 @@ import numpy.typing as npt
 
 Issue = tuple[str, int, int, str]
 
-def validate_mesh(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int64]) -> list[Issue]: ...
+def validate_mesh(
+    vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int64]
+) -> list[Issue]: ...
 def repair_mesh(
     vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int64], merge_tolerance: float = 0.0
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64], dict]: ...

@@ -16,8 +16,8 @@
 //! * **z sign** from the mesh normals: z is flipped so that `Σ (R - dᵢ) nᵢ · z ≥ 0` over the
 //!   support (centre included, weight `R`). The paper's majority vote on `(pᵢ - p) · z` is
 //!   unreliable on nearly flat patches, where those products are all close to zero; it is only
-//!   the fallback when the normal sum is exactly zero. Mirror images are therefore *not*
-//!   equivalent (a reflection reverses the normals relative to the surface).
+//!   the fallback when the normal sum is exactly zero. Like the paper's, the descriptor is not
+//!   invariant to reflections.
 //! * **x sign** as in the paper: the majority of `(pᵢ - p) · x` is made non-negative, counting
 //!   only strictly positive and strictly negative products; a tie is broken by the sign of the
 //!   weighted first moment `Σ (R - dᵢ)(pᵢ - p) · x`. Then `y = z × x` (right-handed).
@@ -31,6 +31,8 @@
 //!   Interpolation is a true tensor product: each support point adds weight
 //!   `w_cos · w_azimuth · w_elevation · w_radius` to each of 16 bins, so it contributes exactly
 //!   1 in total (PCL instead sums four separate one-dimensional interpolations).
+//! * **Angles** come from a polynomial `atan` (error below 1e-11 of a quarter turn) rather than
+//!   `f64::atan2`, which dominated the run time.
 //! * **Layout**: descriptor index `volume · (n_bins + 1) + cos_bin`, with
 //!   `volume = 4 · azimuth_sector + 2 · radial_shell + hemisphere` (shell 1 = outer,
 //!   hemisphere 1 = `z > 0`).
@@ -1007,6 +1009,87 @@ mod tests {
             at += 13;
         }
         Ok((verts, faces))
+    }
+
+    /// Sanity on FAUST: a rigid motion changes few descriptors, and nearest descriptors
+    /// between two registered scans (same vertex order) often land near the true vertex.
+    /// `cargo test --release --lib shot::tests::faust_sanity -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn faust_sanity() {
+        let dir = std::path::Path::new("/work/shared/data/MPI-FAUST/training/registrations");
+        let (Ok((v0, f0)), Ok((v1, f1))) = (
+            read_ply(&dir.join("tr_reg_000.ply")),
+            read_ply(&dir.join("tr_reg_001.ply")),
+        ) else {
+            eprintln!("FAUST not found; skipped");
+            return;
+        };
+        let accept = Accept {
+            boundary: true,
+            multiple_components: true,
+        };
+        let m0 = Mesh::new(&v0, &f0, accept).unwrap();
+        let m1 = Mesh::new(&v1, &f1, accept).unwrap();
+        let mut rng = Rng(3);
+        let q = rng.rotation();
+        let moved: Vec<[f64; 3]> = v0
+            .iter()
+            .map(|p| (q * DVec3::from_array(*p) + DVec3::splat(5.0)).to_array())
+            .collect();
+        let mm = Mesh::new(&moved, &f0, accept).unwrap();
+        for radius in [0.05, 0.1, 0.15] {
+            let params = ShotParams { radius, n_bins: 16 };
+            let (a, b, c) = (
+                shot(&m0, &params).unwrap(),
+                shot(&m1, &params).unwrap(),
+                shot(&mm, &params).unwrap(),
+            );
+            let n = m0.n_vertices();
+            let changed = (0..n)
+                .filter(|&i| max_abs_diff(a.row(i), c.row(i)) > 1e-4)
+                .count();
+            // Nearest descriptor in scan 1 for every 10th vertex of scan 0.
+            let queries: Vec<usize> = (0..n).step_by(10).collect();
+            let errors: Vec<f64> = queries
+                .par_iter()
+                .map(|&i| {
+                    let qa = a.row(i);
+                    let best = (0..n)
+                        .map(|j| {
+                            (
+                                j,
+                                qa.iter()
+                                    .zip(b.row(j))
+                                    .map(|(x, y)| (x - y) * (x - y))
+                                    .sum::<f32>(),
+                            )
+                        })
+                        .min_by(|x, y| x.1.total_cmp(&y.1))
+                        .unwrap()
+                        .0;
+                    (m1.vertices[best] - m1.vertices[i]).length()
+                })
+                .collect();
+            let within = |r: f64| errors.iter().filter(|&&e| e <= r).count() as f64 / errors.len() as f64;
+            let same: f64 = (0..n)
+                .map(|i| {
+                    a.row(i)
+                        .iter()
+                        .zip(b.row(i))
+                        .map(|(x, y)| (x * y) as f64)
+                        .sum::<f64>()
+                })
+                .sum::<f64>()
+                / n as f64;
+            println!(
+                "R={radius}: {changed}/{n} vertices change by > 1e-4 under a rigid motion; \
+                 mean cosine of corresponding descriptors {same:.3}; nearest descriptor within \
+                 5 cm of the true vertex {:.1}%, within 10 cm {:.1}%",
+                100.0 * within(0.05),
+                100.0 * within(0.10)
+            );
+        }
     }
 
     /// Timing on FAUST: `cargo test --release --lib shot::tests::faust_timing -- --ignored
