@@ -29,19 +29,20 @@ pub(crate) struct UpdateTri {
 }
 
 /// A vertex whose tentative distance may change when `from` is accepted.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub(crate) struct Dependent {
     pub vertex: u32,
     /// Length of the mesh edge (from, vertex), or infinity when the link is only virtual.
     pub edge: f64,
+    /// The update triangles of `vertex` that use `from`, as a range into `Graph::dep_tris`.
+    pub tris: std::ops::Range<u32>,
 }
 
 /// The per-mesh data that fast marching needs, built once and shared by all sources.
 pub struct Graph {
-    tri_offsets: Vec<usize>,
-    tris: Vec<UpdateTri>,
     dep_offsets: Vec<usize>,
     deps: Vec<Dependent>,
+    dep_tris: Vec<UpdateTri>,
     /// Ordered one-ring of each vertex with polar angles ([`crate::polar::one_ring`]).
     pub(crate) ring_offsets: Vec<usize>,
     pub(crate) ring: Vec<(u32, f64, f64)>,
@@ -101,43 +102,30 @@ impl Graph {
                 }
             }
         }
-        let mut tri_offsets = Vec::with_capacity(nv + 1);
-        tri_offsets.push(0);
-        let mut tris = Vec::new();
-        for list in &per_vertex {
-            tris.extend_from_slice(list);
-            tri_offsets.push(tris.len());
-        }
-
-        // Dependents: real neighbours (with edge length) plus the virtual links.
-        let mut dep_lists: Vec<Vec<Dependent>> = vec![Vec::new(); nv];
-        for (f, tri) in mesh.faces.iter().enumerate() {
+        // Dependents: real neighbours (with edge length) plus the virtual links, each with
+        // the update triangles of the dependent that use the vertex it depends on.
+        let mut dep_lists: Vec<Vec<(u32, f64, Vec<UpdateTri>)>> = vec![Vec::new(); nv];
+        let link = |w: u32, c: u32, edge: f64, lists: &mut Vec<Vec<(u32, f64, Vec<UpdateTri>)>>| {
+            let list = &mut lists[w as usize];
+            match list.iter_mut().find(|d| d.0 == c) {
+                Some(d) => d.1 = d.1.min(edge),
+                None => list.push((c, edge, Vec::new())),
+            }
+        };
+        for tri in &mesh.faces {
             for k in 0..3 {
                 let (u, c) = (tri[k], tri[(k + 1) % 3]);
-                // Each directed half-edge u→c appears once; its twin gives c→u.
-                dep_lists[u as usize].push(Dependent {
-                    vertex: c,
-                    edge: len(u, c),
-                });
-                // The edge (k, k+1) is opposite corner k+2.
-                if mesh.opposite_face[f][(k + 2) % 3] == NO_FACE {
-                    // Boundary edge: no twin half-edge will add the reverse link.
-                    dep_lists[c as usize].push(Dependent {
-                        vertex: u,
-                        edge: len(u, c),
-                    });
-                }
+                link(u, c, len(u, c), &mut dep_lists);
+                link(c, u, len(u, c), &mut dep_lists);
             }
         }
         for (c, list) in per_vertex.iter().enumerate() {
             for t in list {
                 for w in [t.a, t.b] {
-                    let deps = &mut dep_lists[w as usize];
-                    if !deps.iter().any(|d| d.vertex == c as u32) {
-                        deps.push(Dependent {
-                            vertex: c as u32,
-                            edge: f64::INFINITY,
-                        });
+                    link(w, c as u32, f64::INFINITY, &mut dep_lists);
+                    let d = dep_lists[w as usize].iter_mut().find(|d| d.0 == c as u32);
+                    if let Some(d) = d {
+                        d.2.push(*t);
                     }
                 }
             }
@@ -145,16 +133,24 @@ impl Graph {
         let mut dep_offsets = Vec::with_capacity(nv + 1);
         dep_offsets.push(0);
         let mut deps = Vec::new();
-        for list in &dep_lists {
-            deps.extend_from_slice(list);
+        let mut dep_tris = Vec::new();
+        for list in dep_lists {
+            for (vertex, edge, tris) in list {
+                let start = dep_tris.len() as u32;
+                dep_tris.extend_from_slice(&tris);
+                deps.push(Dependent {
+                    vertex,
+                    edge,
+                    tris: start..dep_tris.len() as u32,
+                });
+            }
             dep_offsets.push(deps.len());
         }
         let (ring_offsets, ring) = crate::polar::one_rings(mesh);
         Graph {
-            tri_offsets,
-            tris,
             dep_offsets,
             deps,
+            dep_tris,
             ring_offsets,
             ring,
             on_boundary: mesh.on_boundary.clone(),
@@ -219,10 +215,6 @@ impl Graph {
         None
     }
 
-    fn tris_of(&self, c: u32) -> &[UpdateTri] {
-        &self.tris[self.tri_offsets[c as usize]..self.tri_offsets[c as usize + 1]]
-    }
-
     fn deps_of(&self, u: u32) -> &[Dependent] {
         &self.deps[self.dep_offsets[u as usize]..self.dep_offsets[u as usize + 1]]
     }
@@ -236,7 +228,13 @@ impl Graph {
 /// `tb`. Returns T_C and the fraction of the angle A–S–B at the virtual source S at which the
 /// ray S→C crosses AB, or `None` when no virtual source exists or the ray misses AB.
 #[inline]
-pub(crate) fn point_source_update(pa: DVec2, pb: DVec2, ta: f64, tb: f64) -> Option<(f64, f64)> {
+pub(crate) fn point_source_update(
+    pa: DVec2,
+    pb: DVec2,
+    ta: f64,
+    tb: f64,
+    with_angle: bool,
+) -> Option<(f64, f64)> {
     let e = pb - pa;
     let d = e.length();
     if ta + tb < d || (ta - tb).abs() > d {
@@ -258,6 +256,9 @@ pub(crate) fn point_source_update(pa: DVec2, pb: DVec2, ta: f64, tb: f64) -> Opt
     let t = (s - pa).perp_dot(dir) / denom;
     if !(0.0..=1.0).contains(&t) {
         return None;
+    }
+    if !with_angle {
+        return Some((s.length(), t));
     }
     let (va, vb) = (pa - s, pb - s);
     let total = va.angle_to(vb).abs();
@@ -400,10 +401,7 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                 best = d + dep.edge;
                 best_angle = scratch.angle[ui];
             }
-            for t in graph.tris_of(c) {
-                if t.a != u && t.b != u {
-                    continue;
-                }
+            for t in &graph.dep_tris[dep.tris.start as usize..dep.tris.end as usize] {
                 if t.a == source || t.b == source {
                     // A virtual link to the centre: the straight line in the unfolding is the
                     // geodesic, and the angle is measured at the centre itself.
@@ -419,7 +417,7 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                     continue;
                 }
                 let (ta, tb) = (scratch.dist[t.a as usize], scratch.dist[t.b as usize]);
-                if let Some((tc, alpha)) = point_source_update(t.pa, t.pb, ta, tb) {
+                if let Some((tc, alpha)) = point_source_update(t.pa, t.pb, ta, tb, with_angles) {
                     if tc < best {
                         best = tc;
                         if with_angles {
@@ -597,7 +595,7 @@ mod tests {
         // Source at (-3, 1); C at origin; A and B on a segment between them.
         let s = DVec2::new(-3.0, 1.0);
         let (pa, pb) = (DVec2::new(-1.0, -1.0), DVec2::new(-1.0, 1.5));
-        let (tc, alpha) = point_source_update(pa, pb, (pa - s).length(), (pb - s).length()).unwrap();
+        let (tc, alpha) = point_source_update(pa, pb, (pa - s).length(), (pb - s).length(), true).unwrap();
         assert!((tc - s.length()).abs() < 1e-12);
         assert!(alpha > 0.0 && alpha < 1.0);
     }
