@@ -19,7 +19,7 @@ fn geometry(c: &mut Criterion) {
     let mesh = Mesh::new(&data.vertices, &data.faces, Accept::default()).expect("bench mesh is valid");
     let graph = Graph::new(&mesh);
     let n = mesh.n_vertices();
-    let diameter = geodesic_diameter(&graph, n, 10);
+    let diameter = geodesic_diameter(&mesh, &graph, 10);
     eprintln!("{}: {} vertices, geodesic diameter {:.4}", data.name, n, diameter);
 
     let mut g = c.benchmark_group(data.name.clone());
@@ -31,7 +31,7 @@ fn geometry(c: &mut Criterion) {
         })
     });
     g.bench_function("geodesic diameter (10 samples)", |b| {
-        b.iter(|| geodesic_diameter(&graph, n, 10))
+        b.iter(|| geodesic_diameter(&mesh, &graph, 10))
     });
     for rel in [0.01, 0.03, 0.05] {
         g.bench_function(format!("local geodesics {:.0}%", rel * 100.0), |b| {

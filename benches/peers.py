@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+
 import shapecorr_rs as sc
 
 REPO = Path(__file__).resolve().parents[1]
@@ -132,13 +133,24 @@ def one_ring_keys(m: sc.Mesh) -> np.ndarray:
     return np.unique(e[:, 0] * n + e[:, 1])
 
 
+def q(x: np.ndarray, p: float | str) -> float:
+    """Percentile p of x, or "mean"/"max"; NaN when x is empty (a radius below one edge)."""
+    if len(x) == 0:
+        return float("nan")
+    if p == "mean":
+        return float(np.mean(x))
+    if p == "max":
+        return float(np.max(x))
+    return float(np.percentile(x, p))
+
+
 def rel_stats(ours: np.ndarray, exact: np.ndarray) -> dict:
     rel = np.abs(ours - exact) / exact
     return {
-        "mean": float(rel.mean()),
-        "p99": float(np.percentile(rel, 99)),
-        "max": float(rel.max()),
-        "mean_signed": float(((ours - exact) / exact).mean()),
+        "mean": q(rel, "mean"),
+        "p99": q(rel, 99),
+        "max": q(rel, "max"),
+        "mean_signed": q((ours - exact) / exact, "mean"),
     }
 
 
@@ -279,6 +291,13 @@ def main(argv=None) -> int:
             o = offdiag_coo(ours)
             ie, io, miss, extra = match(n, e, o)
             st = rel_stats(o[2][io], e[2][ie])
+            if len(ie):
+                worst = int(np.argmax(np.abs(o[2][io] - e[2][ie]) / e[2][ie]))
+                st["worst_pair"] = [int(e[0][ie][worst]), int(e[1][ie][worst])]
+                st["worst_exact_over_radius"] = float(e[2][ie][worst] / r)
+            else:
+                st["worst_pair"] = [-1, -1]
+                st["worst_exact_over_radius"] = float("nan")
             missed = np.setdiff1d(np.arange(len(e[0])), ie)
             st.update(
                 pairs_exact=len(e[0]),
@@ -348,12 +367,12 @@ def main(argv=None) -> int:
                 "only_ours": int(only_o),
                 "dist_rel": dst,
                 "angle_resid_beyond_one_ring": {
-                    "median": float(np.median(resid)),
-                    "p90": float(np.percentile(resid, 90)),
-                    "p99": float(np.percentile(resid, 99)),
-                    "max": float(resid.max()),
+                    "median": q(resid, 50),
+                    "p90": q(resid, 90),
+                    "p99": q(resid, 99),
+                    "max": q(resid, "max"),
                 },
-                "angle_resid_if_mirrored_median": float(np.median(mirrored)),
+                "angle_resid_if_mirrored_median": q(mirrored, 50),
             }
             polar_agreement[f"{frac:.0%}"] = agr
             add_row(
@@ -442,15 +461,16 @@ def main(argv=None) -> int:
             dl.append(np.hypot(lg[j, 0], lg[j, 1]))
             do.append(drow.data[keep])
             diff = circ(np.arctan2(lg[j, 1], lg[j, 0]) - arow.data[keep])
-            rl.append(np.abs(circ(diff - np.angle(np.exp(1j * diff).mean()))))
-        rl = np.concatenate(rl)
+            if len(diff):
+                rl.append(np.abs(circ(diff - np.angle(np.exp(1j * diff).mean()))))
+        rl = np.concatenate(rl) if rl else np.zeros(0)
         acc_c["log_map_radius_vs_ours_within_5pct"] = rel_stats(
             np.concatenate(dl), np.concatenate(do)
         )
         acc_c["log_map_angle_resid_vs_ours_within_5pct"] = {
-            "median": float(np.median(rl)),
-            "p90": float(np.percentile(rl, 90)),
-            "max": float(rl.max()),
+            "median": q(rl, 50),
+            "p90": q(rl, 90),
+            "max": q(rl, "max"),
         }
         res["pp3d_accuracy_on_sample"] = acc_c
         fm_t = statistics.median(x[0] for x in fm_runs)
@@ -558,7 +578,8 @@ def report(res: dict) -> None:
     print(f"geodesic diameter {res['geodesic_diameter']:.4f} ({res['geodesic_diameter_s']:.3f}s)")
     print(
         f"medians: ours over {res['repeat_ours']} runs, peers over {res['repeat_peers']}; "
-        "ratio = peer s / ours s; ours on all cores, and with threads=1 (1t)"
+        "ratio = peer s / ours s; ours on all cores, and with threads=1 (1t); "
+        "nan: no vertex pair within the radius"
     )
     print()
     hdr = (
@@ -589,7 +610,8 @@ def report(res: dict) -> None:
                 f"   {k:<6} {s['mean']:>10.2e} {s['p99']:>10.2e} {s['max']:>10.2e} "
                 f"{s['mean_signed']:>+10.2e} {s['pairs_exact']:>9} {s['pairs_both']:>9} "
                 f"{s['missed_exact_pairs']:>7} {s['missed_within_1pct_of_radius']:>8} "
-                f"{s['extra_pairs_ours_only']:>6}"
+                f"{s['extra_pairs_ours_only']:>6}   worst pair {tuple(s['worst_pair'])} at "
+                f"{s['worst_exact_over_radius']:.2f} r"
             )
     if res.get("polar_agreement_vs_lagrange"):
         print()

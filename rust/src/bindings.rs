@@ -204,9 +204,8 @@ impl PyMesh {
     /// Geodesic diameter from `samples` farthest-point samples.
     #[pyo3(signature = (samples=10))]
     fn geodesic_diameter(&self, py: Python<'_>, samples: usize) -> PyResult<f64> {
-        let n = self.mesh.n_vertices();
         heavy(py, None, || {
-            crate::diameter::geodesic_diameter(&self.graph, n, samples)
+            crate::diameter::geodesic_diameter(&self.mesh, &self.graph, samples)
         })
     }
 

@@ -6,13 +6,25 @@
 //! measured in.
 
 use crate::fast_marching::{distances_from, Graph, Scratch};
+use crate::mesh::Mesh;
 
-/// Largest geodesic distance found from `samples` (≥ 1) farthest-point samples, starting at
-/// vertex 0, in mesh units. Unreachable vertices (other components) are ignored.
-pub fn geodesic_diameter(graph: &Graph, n_vertices: usize, samples: usize) -> f64 {
+/// Largest geodesic distance found from `samples` (≥ 1) farthest-point samples, in mesh units.
+/// Unreachable vertices (other components) are ignored. The first sample is the vertex
+/// farthest from the centroid, so the estimate does not depend on the order of the vertices.
+pub fn geodesic_diameter(mesh: &Mesh, graph: &Graph, samples: usize) -> f64 {
+    let n_vertices = mesh.n_vertices();
     let mut scratch = Scratch::new(n_vertices);
     let mut nearest = vec![f64::INFINITY; n_vertices];
-    let mut source = 0u32;
+    let centroid = mesh.vertices.iter().sum::<glam::DVec3>() / n_vertices as f64;
+    let mut source = (0..n_vertices)
+        .max_by(|&a, &b| {
+            let (da, db) = (
+                mesh.vertices[a].distance_squared(centroid),
+                mesh.vertices[b].distance_squared(centroid),
+            );
+            da.total_cmp(&db).then(b.cmp(&a))
+        })
+        .unwrap_or(0) as u32;
     let mut diameter: f64 = 0.0;
     for _ in 0..samples.max(1) {
         let d = distances_from(graph, source, &mut scratch);
@@ -62,7 +74,7 @@ mod tests {
         }
         let mesh = Mesh::new(&v, &f, Accept::default()).unwrap();
         let g = Graph::new(&mesh);
-        let d = geodesic_diameter(&g, mesh.n_vertices(), 4);
+        let d = geodesic_diameter(&mesh, &g, 4);
         let exact = (20.0f64 * 20.0 + 2.0 * 2.0).sqrt();
         assert!((d - exact).abs() / exact < 0.01, "{d} vs {exact}");
     }

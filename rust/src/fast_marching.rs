@@ -225,16 +225,10 @@ impl Graph {
 }
 
 /// The point-source update of C (origin) from A at `pa` and B at `pb` with distances `ta`,
-/// `tb`. Returns T_C and the fraction of the angle A–S–B at the virtual source S at which the
-/// ray S→C crosses AB, or `None` when no virtual source exists or the ray misses AB.
+/// `tb`: the virtual source S at those distances from A and B, on the far side of AB from C.
+/// Returns T_C = |S| and S, or `None` when no such source exists or the ray S→C misses AB.
 #[inline]
-pub(crate) fn point_source_update(
-    pa: DVec2,
-    pb: DVec2,
-    ta: f64,
-    tb: f64,
-    with_angle: bool,
-) -> Option<(f64, f64)> {
+pub(crate) fn point_source_update(pa: DVec2, pb: DVec2, ta: f64, tb: f64) -> Option<(f64, DVec2)> {
     let e = pb - pa;
     let d = e.length();
     if ta + tb < d || (ta - tb).abs() > d {
@@ -246,8 +240,7 @@ pub(crate) fn point_source_update(
     let h = (ta * ta - x * x).max(0.0).sqrt();
     let side_c = (-pa).dot(ey);
     let s = pa + ex * x - ey * (side_c.signum() * h);
-    // The ray from S to C must cross the segment AB: C and S on opposite sides (or S on AB),
-    // and the crossing parameter within [0, 1].
+    // The ray from S to C must cross the segment AB: the crossing parameter within [0, 1].
     let dir = -s;
     let denom = e.perp_dot(dir);
     if denom.abs() < 1e-300 {
@@ -257,17 +250,7 @@ pub(crate) fn point_source_update(
     if !(0.0..=1.0).contains(&t) {
         return None;
     }
-    if !with_angle {
-        return Some((s.length(), t));
-    }
-    let (va, vb) = (pa - s, pb - s);
-    let total = va.angle_to(vb).abs();
-    let alpha = if total > 1e-12 {
-        (va.angle_to(dir).abs() / total).clamp(0.0, 1.0)
-    } else {
-        t
-    };
-    Some((s.length(), alpha))
+    Some((s.length(), s))
 }
 
 /// Distance and polar angle of C (origin) over a virtual triangle one of whose corners is the
@@ -404,7 +387,12 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
             for t in &graph.dep_tris[dep.tris.start as usize..dep.tris.end as usize] {
                 if t.a == source || t.b == source {
                     // A virtual link to the centre: the straight line in the unfolding is the
-                    // geodesic, and the angle is measured at the centre itself.
+                    // geodesic, and the angle is measured at the centre from the other corner,
+                    // whose angle must be final (it is revisited when that corner is).
+                    let other = if t.a == source { t.b } else { t.a };
+                    if scratch.state[other as usize] < FIXED {
+                        continue;
+                    }
                     let (tc, angle) = from_centre(t, source, &scratch.angle);
                     if tc < best {
                         best = tc;
@@ -417,14 +405,16 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                     continue;
                 }
                 let (ta, tb) = (scratch.dist[t.a as usize], scratch.dist[t.b as usize]);
-                if let Some((tc, alpha)) = point_source_update(t.pa, t.pb, ta, tb, with_angles) {
+                if let Some((tc, source_at)) = point_source_update(t.pa, t.pb, ta, tb) {
                     if tc < best {
                         best = tc;
                         if with_angles {
-                            best_angle = crate::polar::interpolate_angle(
+                            best_angle = crate::polar::angle_through_source(
                                 scratch.angle[t.a as usize],
                                 scratch.angle[t.b as usize],
-                                alpha,
+                                t.pa,
+                                t.pb,
+                                source_at,
                             );
                         }
                     }
@@ -595,9 +585,9 @@ mod tests {
         // Source at (-3, 1); C at origin; A and B on a segment between them.
         let s = DVec2::new(-3.0, 1.0);
         let (pa, pb) = (DVec2::new(-1.0, -1.0), DVec2::new(-1.0, 1.5));
-        let (tc, alpha) = point_source_update(pa, pb, (pa - s).length(), (pb - s).length(), true).unwrap();
+        let (tc, found) = point_source_update(pa, pb, (pa - s).length(), (pb - s).length()).unwrap();
         assert!((tc - s.length()).abs() < 1e-12);
-        assert!(alpha > 0.0 && alpha < 1.0);
+        assert!((found - s).length() < 1e-12);
     }
 
     #[test]

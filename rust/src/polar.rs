@@ -12,6 +12,7 @@
 //! distance, with no rays to trace and no vertex left without an angle.
 
 use crate::mesh::Mesh;
+use glam::DVec2;
 use std::f64::consts::TAU;
 
 /// For every vertex, its one-ring in counter-clockwise order as (neighbour, edge length,
@@ -75,16 +76,29 @@ pub(crate) fn one_rings(mesh: &Mesh) -> (Vec<usize>, Vec<(u32, f64, f64)>) {
     (offsets, ring)
 }
 
-/// The angle a fraction `alpha` of the way from `a` to `b` along the shorter arc, in [0, 2π).
+/// Polar angle of C (the origin of the unfolding) reached by the ray from the virtual point
+/// source S through the edge AB, interpolated between θ_A and θ_B by the angle at S as in
+/// DGPC. The arc from θ_A to θ_B is the one closer to the signed turn from S→A to S→B (the
+/// unfolding keeps the surface's orientation), not blindly the shorter one: next to very short
+/// edges AB can span more than half a turn seen from the centre, and the shorter arc then runs
+/// the wrong way round.
 #[inline]
-pub(crate) fn interpolate_angle(a: f64, b: f64, alpha: f64) -> f64 {
-    let (mut a, mut b) = (a, b);
-    if b - a > std::f64::consts::PI {
-        a += TAU;
-    } else if a - b > std::f64::consts::PI {
-        b += TAU;
-    }
-    (a + alpha * (b - a)).rem_euclid(TAU)
+pub(crate) fn angle_through_source(theta_a: f64, theta_b: f64, pa: DVec2, pb: DVec2, s: DVec2) -> f64 {
+    let turn_ab = (pa - s).angle_to(pb - s);
+    let turn_ac = (pa - s).angle_to(-s);
+    let short = angle_difference(theta_b, theta_a);
+    let long = if short > 0.0 { short - TAU } else { short + TAU };
+    let arc = if (short - turn_ab).abs() <= (long - turn_ab).abs() {
+        short
+    } else {
+        long
+    };
+    let alpha = if turn_ab.abs() > 1e-12 {
+        (turn_ac / turn_ab).clamp(0.0, 1.0)
+    } else {
+        0.5
+    };
+    (theta_a + alpha * arc).rem_euclid(TAU)
 }
 
 /// Smallest signed difference `a - b` of two angles, in (−π, π].
@@ -104,10 +118,13 @@ mod tests {
     use crate::mesh::{Accept, Mesh};
 
     #[test]
-    fn interpolation_takes_the_short_arc() {
-        let a = interpolate_angle(6.0, 0.2, 0.5);
-        assert!(angle_difference(a, (6.0 + 0.2 + TAU) / 2.0).abs() < 1e-12);
-        assert!((interpolate_angle(1.0, 2.0, 0.25) - 1.25).abs() < 1e-12);
+    fn angle_through_a_virtual_source_is_exact_in_the_plane() {
+        // Centre of the disk at `s` (polar angle measured there); C at the origin.
+        let s = DVec2::new(-2.0, -1.0);
+        let polar = |p: DVec2| (p - s).y.atan2((p - s).x).rem_euclid(TAU);
+        let (pa, pb) = (DVec2::new(-1.0, 0.5), DVec2::new(0.5, -1.2));
+        let got = angle_through_source(polar(pa) + 1.0, polar(pb) + 1.0, pa, pb, s);
+        assert!(angle_difference(got, polar(DVec2::ZERO) + 1.0).abs() < 1e-12);
     }
 
     #[test]
