@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import shapecorr_rs as sc
 from conftest import sphere
@@ -196,3 +198,29 @@ def test_rust_panic_becomes_a_python_exception():
         sc._native._panic_for_tests()
     # The interpreter and the extension still work afterwards.
     assert sc.validate_mesh(*octahedron()) == []
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n_vertices=st.integers(0, 12),
+    faces=st.lists(st.tuples(*[st.integers(-2, 14)] * 3), max_size=20),
+    poison=st.sampled_from([None, np.nan, np.inf, -np.inf]),
+    seed=st.integers(0, 1000),
+)
+def test_arbitrary_arrays_are_either_accepted_or_rejected_with_issues(
+    n_vertices, faces, poison, seed
+):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n_vertices, 3))
+    if poison is not None and n_vertices:
+        v[rng.integers(n_vertices), rng.integers(3)] = poison
+    f = np.array(faces, dtype=np.int64).reshape(-1, 3)
+    issues = sc.validate_mesh(v, f)
+    try:
+        m = sc.Mesh(v, f, allow_multiple_components=True)
+    except MeshError as e:
+        assert e.issues and all(i.kind in {j.kind for j in issues} for i in e.issues)
+    else:
+        assert all(i.kind in {"boundary", "multiple_components"} for i in issues)
+        assert m.n_vertices == n_vertices
+        m.patch_operator(0.5, "absolute")  # and the geometry runs on it

@@ -48,13 +48,18 @@ class PatchOperator:
 
     def to_torch(self, device=None):
         """The same matrix as a ``torch.sparse_csr_tensor``, sharing memory on the CPU."""
+        import warnings
+
         import torch
 
         m = self.matrix
-        t = torch.sparse_csr_tensor(
-            torch.from_numpy(m.indptr),
-            torch.from_numpy(m.indices),
-            torch.from_numpy(m.data),
-            size=m.shape,
-        )
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta")
+            t = torch.sparse_csr_tensor(
+                torch.from_numpy(m.indptr),
+                torch.from_numpy(m.indices),
+                torch.from_numpy(m.data),
+                size=m.shape,
+                check_invariants=False,  # built sorted and in range by construction
+            )
         return t if device is None else t.to(device)
