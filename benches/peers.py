@@ -537,9 +537,11 @@ def main(argv=None) -> int:
     tsh, tsh_runs, tsh1, tsh1_runs, desc = ours_both(
         lambda th: m.shot(0.05, "diameter", n_bins=16, threads=th)
     )
+    sparse_support = desc.sparse_support
+    desc = desc.descriptors
     res["shot"] = {
         "shape": list(desc.shape),
-        "sparse_support": int(len(m.last_shot_sparse_support)),
+        "sparse_support": int(len(sparse_support)),
         "s": tsh,
         "runs": tsh_runs,
         "s_1t": tsh1,

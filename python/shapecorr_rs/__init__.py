@@ -7,7 +7,7 @@ parallel in Rust with the GIL released.
 """
 
 from .errors import MeshError, MeshIssue, MeshReadError
-from .mesh import GeodesicPolar, Mesh, RepairReport, repair_mesh, validate_mesh
+from .mesh import GeodesicPolar, Mesh, RepairReport, Shot, repair_mesh, validate_mesh
 from .mesh_io import load_mesh, read_mesh_arrays
 from .patch import PatchOperator
 
@@ -19,6 +19,7 @@ __all__ = [
     "MeshReadError",
     "PatchOperator",
     "RepairReport",
+    "Shot",
     "load_mesh",
     "read_mesh_arrays",
     "repair_mesh",

@@ -71,8 +71,11 @@ def main(argv=None) -> int:
             f"{op.truncated.size} truncated disks"
         )
     shot = timed("SHOT-544 (radius 5 %)", lambda: mesh.shot(0.05, threads=args.threads))
-    zero = mesh.last_shot_sparse_support.size
-    print(f"    shape {shot.shape}, {zero} vertices with too few support points (zero rows)")
+    zero = shot.sparse_support.size
+    print(
+        f"    shape {shot.descriptors.shape}, {zero} vertices with too few support points "
+        "(zero rows)"
+    )
     return 0
 
 

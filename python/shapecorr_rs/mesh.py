@@ -127,7 +127,7 @@ class Mesh:
         f.flags.writeable = False
         self.vertices = v
         self.faces = f
-        self._diameter: float | None = None
+        self._diameters: dict[int, float] = {}
 
     def __repr__(self) -> str:
         return f"Mesh({self.n_vertices} vertices, {self.n_faces} faces)"
@@ -160,13 +160,11 @@ class Mesh:
 
     def geodesic_diameter(self, samples: int = 10) -> float:
         """Geodesic diameter (mesh units) from ``samples`` farthest-point samples, each
-        followed by full fast marching, as the GCNN toolbox estimates it. Cached."""
-        if self._diameter is None or samples != 10:
-            d = self._native.geodesic_diameter(int(samples))
-            if samples != 10:
-                return d
-            self._diameter = d
-        return self._diameter
+        followed by full fast marching, as the GCNN toolbox estimates it. Cached per
+        ``samples``; independent of the vertex order."""
+        if samples not in self._diameters:
+            self._diameters[samples] = self._native.geodesic_diameter(int(samples))
+        return self._diameters[samples]
 
     def absolute_radius(self, radius: float, radius_unit: RadiusUnit = "diameter") -> float:
         """A radius in mesh units from one relative to the geodesic diameter, or as given."""
@@ -248,20 +246,35 @@ class Mesh:
         *,
         n_bins: int = 16,
         threads: int | None = None,
-    ) -> np.ndarray:
-        """SHOT descriptors (Tombari et al. 2010), (V, 32·(n_bins+1)) float32, unit L2 norm:
-        352-d for ``n_bins=10``, 544-d for 16. Support radius relative to the diameter by
-        default. Vertices with too few support points get a zero row; they are listed in
-        ``self.last_shot_sparse_support``."""
+    ) -> Shot:
+        """SHOT descriptors (Tombari et al. 2010), see :class:`Shot`: 352-d for
+        ``n_bins=10``, 544-d for 16. Support radius relative to the diameter by default."""
         r = self.absolute_radius(radius, radius_unit)
         desc, sparse = self._native.shot(r, n_bins, threads)
-        self.last_shot_sparse_support = sparse
-        return desc
+        return Shot(descriptors=desc, sparse_support=sparse, radius=r)
+
+
+@dataclass(frozen=True)
+class Shot:
+    """SHOT descriptors of every vertex.
+
+    descriptors: (V, 32·(n_bins+1)) float32, rows of unit L2 norm, except the vertices in
+        ``sparse_support`` (fewer than 5 support points), whose rows are zero.
+    radius: the support radius in mesh units.
+    """
+
+    descriptors: np.ndarray
+    sparse_support: np.ndarray
+    radius: float
+
+    def __array__(self, dtype=None, copy=None):
+        return self.descriptors if dtype is None else self.descriptors.astype(dtype)
 
 
 __all__ = [
     "GeodesicPolar",
     "Mesh",
+    "Shot",
     "MeshError",
     "RepairReport",
     "repair_mesh",
