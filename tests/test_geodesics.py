@@ -111,3 +111,54 @@ def test_distances_are_bounded_by_chord_and_radius_on_random_meshes(seed, amplit
     assert np.all(d.data >= chord * (1 - 1e-9))
     # Every vertex's disk contains itself.
     assert np.all(np.diff(d.tocsr().indptr) >= 1)
+
+
+def dimpled_sphere(seed: int = 3):
+    """An icosphere with a slightly raised valence-3 vertex in every other face: many obtuse
+    corners whose split by unfolding used to give distances below the straight chord."""
+    rng = np.random.default_rng(seed)
+    v, f = sphere(2)
+    verts, faces = list(v), []
+    for i, t in enumerate(f):
+        if i % 2:
+            faces.append(t)
+            continue
+        p = rng.dirichlet([0.6] * 3) @ v[t]
+        p = p / np.linalg.norm(p) * (1 + rng.uniform(-0.02, 0.05))
+        c = len(verts)
+        verts.append(p)
+        faces += [[t[0], t[1], c], [t[1], t[2], c], [t[2], t[0], c]]
+    return np.array(verts), np.array(faces)
+
+
+def test_no_distance_is_shorter_than_the_chord_on_obtuse_meshes():
+    v, f = dimpled_sphere()
+    d = sc.Mesh(v, f).local_geodesics(10.0, "absolute").tocoo()
+    chord = np.linalg.norm(v[d.row] - v[d.col], axis=1)
+    assert np.all(d.data >= chord * (1 - 1e-9))
+
+
+def test_truncation_at_the_radius_neither_drops_nor_inflates():
+    from scipy.spatial import ConvexHull
+
+    p = np.random.default_rng(1).normal(size=(60, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    f = ConvexHull(p).simplices.copy()
+    n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    inward = (n * p[f].mean(1)).sum(1) < 0
+    f[inward] = f[inward][:, [0, 2, 1]]
+    m = sc.Mesh(p, f)
+    near = m.local_geodesics(1.0, "absolute")
+    far = m.local_geodesics(10.0, "absolute")
+    far = far.tocsr()
+    far.data[far.data > 1.0] = 0
+    far.eliminate_zeros()
+    near = near.tocsr()
+    near.eliminate_zeros()  # the stored zero diagonal
+    assert (near != far).nnz == 0
+
+
+def test_polar_angles_lie_in_zero_to_two_pi():
+    v, f = flat_grid(25, jitter=0.0)
+    a = sc.Mesh(v, f).geodesic_polar(3.0, "absolute").angle
+    assert a.data.min() >= 0 and a.data.max() < 2 * np.pi

@@ -224,3 +224,57 @@ def test_arbitrary_arrays_are_either_accepted_or_rejected_with_issues(
         assert all(i.kind in {"boundary", "multiple_components"} for i in issues)
         assert m.n_vertices == n_vertices
         m.patch_operator(0.5, "absolute")  # and the geometry runs on it
+
+
+def test_a_stray_far_vertex_does_not_make_faces_degenerate():
+    v, f = sphere(3)
+    far = np.vstack([v, [1e6, 0, 0]])
+    assert [i.kind for i in sc.validate_mesh(far, f)] == ["unreferenced_vertex"]
+    rv, rf, report = sc.repair_mesh(far, f)
+    assert report.dropped_degenerate_faces == 0 and len(rf) == len(f)
+    tiny = sc.Mesh(v * 1e-100, f)  # scale-free: a tiny mesh is not degenerate
+    assert tiny.n_vertices == len(v)
+
+
+def test_a_fin_is_non_manifold_not_a_second_component():
+    v, f = octahedron()
+    v = np.vstack([v, [1, 1, 1]])
+    kinds = [i.kind for i in sc.validate_mesh(v, np.vstack([f, [0, 2, 6]]))]
+    assert "non_manifold_edge" in kinds and "multiple_components" not in kinds
+
+
+def test_merge_is_transitive_and_order_independent():
+    v, f = octahedron()
+    chain = np.array([[3.0, 0, 0], [3.9, 0, 0], [4.8, 0, 0]])
+    for order in ([0, 1, 2], [1, 0, 2], [2, 1, 0]):
+        _, _, report = sc.repair_mesh(np.vstack([v, chain[order]]), f, merge_tolerance=1.0)
+        merged = report.vertex_map[6:]
+        assert len(set(merged.tolist())) == 1  # all three, whatever the order
+    for bad in [np.inf, np.nan, -1.0]:
+        with pytest.raises(ValueError, match="merge_tolerance"):
+            sc.repair_mesh(v, f, merge_tolerance=bad)
+
+
+def write_obj(path, v, f, sep=" "):
+    lines = [f"v{sep}{a} {b} {c}" for a, b, c in v] + [
+        f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f
+    ]
+    path.write_bytes(("# caf\xe9\n" + "\n".join(lines) + "\n").encode("latin-1"))
+
+
+def test_obj_with_coincident_vertices_keeps_file_order(tmp_path):
+    v, f = octahedron()
+    v2, f2 = np.vstack([v, v]), np.vstack([f, f + 6])  # two coincident copies
+    write_obj(tmp_path / "two.obj", v2, f2)
+    rv, rf = sc.read_mesh_arrays(tmp_path / "two.obj")
+    np.testing.assert_array_equal(rf, f2)
+    np.testing.assert_allclose(rv, v2)
+    assert [i.kind for i in sc.validate_mesh(rv, rf)] == ["multiple_components"]
+
+
+def test_obj_with_tabs_and_a_latin1_comment_reads(tmp_path):
+    v, f = sphere(1)
+    write_obj(tmp_path / "tabs.obj", v, f, sep="\t")
+    rv, rf = sc.read_mesh_arrays(tmp_path / "tabs.obj")
+    np.testing.assert_array_equal(rf, f)
+    np.testing.assert_array_equal(rv, v)  # parsed in f64, exactly

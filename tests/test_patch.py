@@ -123,3 +123,23 @@ def test_faust_soft_operator_at_one_percent(faust_path):
     np.testing.assert_allclose(op.matrix.sum(axis=1), 1.0, atol=1e-5)
     # FAUST has long edges in places: disks of 1 % of the diameter can hold only their centre.
     assert op.empty.size < 0.1 * m.n_vertices
+
+
+def test_barycentric_weights_are_finite_next_to_a_straight_boundary():
+    v, f = flat_grid(25, jitter=0.0)
+    op = sc.Mesh(v, f).patch_operator(1.0, "absolute", interpolation="barycentric")
+    assert np.all(np.isfinite(op.matrix.data))
+    np.testing.assert_allclose(op.matrix.sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_soft_rows_survive_underflowing_memberships(ellipsoid):
+    op = ellipsoid.patch_operator(0.05, sigma_rho=1e-3, sigma_theta=1e-3)
+    np.testing.assert_allclose(op.matrix.sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_absurd_bin_counts_are_refused_not_allocated():
+    m = sc.Mesh(*sphere(1))
+    with pytest.raises(ValueError, match="n_rho"):
+        m.patch_operator(0.1, n_rho=10**7, n_theta=10**7)
+    with pytest.raises(ValueError, match="threads"):
+        m.patch_operator(0.1, threads=10**6)

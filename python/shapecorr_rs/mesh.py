@@ -237,6 +237,7 @@ class Mesh:
             truncated=out["truncated"],
             empty=out["empty"],
             outside_bins=out["outside_bins"],
+            skipped_chart_points=out["skipped_chart_points"],
         )
 
     def shot(

@@ -1,11 +1,15 @@
 """Mesh files in: OBJ through tobj (Rust), PLY, OFF, STL and the rest through trimesh.
 
+An OBJ file with coincident vertex records goes to trimesh too (``maintain_order``), since
+tobj's renumbering cannot be undone by position there.
+
 Files are read as they are: no merging, reordering or cleaning (``process=False``), so vertex
 indices keep matching the dataset's ground truth.
 """
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
@@ -20,15 +24,23 @@ def read_mesh_arrays(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"no mesh file at {p}")
+    source, options = str(p), {}
     if p.suffix.lower() == ".obj":
         try:
             return _native.load_obj(str(p))
+        except LookupError:
+            # Coincident `v` records: tobj's renumbering cannot be undone by position, so
+            # read this file with trimesh, keeping the file's vertex order (decoded here, as
+            # the Rust reader does, so that a stray non-UTF-8 comment does not matter).
+            text = p.read_bytes().decode("utf-8", errors="replace")
+            source = io.BytesIO(text.encode("utf-8"))
+            options = {"maintain_order": True, "file_type": "obj"}
         except ValueError as e:
             raise MeshReadError(str(e)) from e
     import trimesh
 
     try:
-        loaded = trimesh.load(str(p), process=False, force="mesh")
+        loaded = trimesh.load(source, process=False, force="mesh", **options)
     except Exception as e:  # trimesh raises many kinds for a bad file
         raise MeshReadError(f"cannot read {p} as a mesh: {e}") from e
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)

@@ -20,6 +20,8 @@ class PatchOperator:
     truncated: (T,) int64 centres whose disk reached a boundary.
     empty: (E,) int64 centres whose disk holds no vertex but the centre.
     outside_bins: bins whose centre fell outside the triangulated disk (barycentric).
+    skipped_chart_points: disk vertices left out of a polar chart because they coincide with
+        an earlier one (barycentric).
     """
 
     matrix: sp.csr_array
@@ -30,6 +32,7 @@ class PatchOperator:
     truncated: np.ndarray
     empty: np.ndarray
     outside_bins: int
+    skipped_chart_points: int = 0
 
     @property
     def n_vertices(self) -> int:

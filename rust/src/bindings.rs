@@ -9,13 +9,19 @@ use crate::patch::{self, Interpolation, PatchParams};
 use crate::shot;
 use numpy::ndarray::ArrayView2;
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2};
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyLookupError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 /// Run `work` without the GIL on `threads` threads; panics become `RuntimeError`.
 fn heavy<T: Send>(py: Python<'_>, threads: Option<usize>, work: impl FnOnce() -> T + Send) -> PyResult<T> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if let Some(n) = threads.filter(|&n| n > 8 * cores.max(8)) {
+        return Err(PyValueError::new_err(format!(
+            "threads={n} is far more than the {cores} cores of this machine"
+        )));
+    }
     let outcome = py.detach(|| catch_unwind(AssertUnwindSafe(|| run_with_threads(threads, work))));
     match outcome {
         Ok(Ok(value)) => Ok(value),
@@ -86,6 +92,11 @@ fn repair_mesh<'py>(
     faces: PyReadonlyArray2<'py, i64>,
     merge_tolerance: f64,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyDict>)> {
+    if !(merge_tolerance.is_finite() && merge_tolerance >= 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "merge_tolerance must be finite and non-negative, got {merge_tolerance}"
+        )));
+    }
     let v = rows3("vertices", vertices.as_array())?;
     let f = rows3("faces", faces.as_array())?;
     let (rv, rf, report) =
@@ -109,11 +120,11 @@ fn repair_mesh<'py>(
 /// Read an OBJ file with tobj: (vertices (V, 3) float64, faces (F, 3) int64).
 #[pyfunction]
 fn load_obj<'py>(py: Python<'py>, path: &str) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let (v, f) = heavy(py, None, || crate::obj::load_obj(path))?.map_err(|e| match e {
-        crate::obj::ObjError::Load {
-            source: tobj::LoadError::OpenFileFailed,
-            ..
-        } => pyo3::exceptions::PyFileNotFoundError::new_err(e.to_string()),
+    let (v, f) = heavy(py, None, || crate::obj::load_obj(path))?.map_err(|e| match &e {
+        crate::obj::ObjError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            pyo3::exceptions::PyFileNotFoundError::new_err(e.to_string())
+        }
+        crate::obj::ObjError::Coincident { .. } => PyLookupError::new_err(e.to_string()),
         _ => PyValueError::new_err(e.to_string()),
     })?;
     let (nv, nf) = (v.len(), f.len());
@@ -295,6 +306,7 @@ impl PyMesh {
         d.set_item("truncated", u32s_to_i64(py, &op.truncated))?;
         d.set_item("empty", u32s_to_i64(py, &op.empty))?;
         d.set_item("outside_bins", op.outside_bins)?;
+        d.set_item("skipped_chart_points", op.skipped_chart_points)?;
         Ok(d)
     }
 

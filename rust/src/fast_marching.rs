@@ -47,6 +47,11 @@ pub struct Graph {
     pub(crate) ring_offsets: Vec<usize>,
     pub(crate) ring: Vec<(u32, f64, f64)>,
     pub(crate) on_boundary: Vec<bool>,
+    positions: Vec<glam::DVec3>,
+    /// For each vertex, the longest link (edge or virtual) to a vertex it can update: an
+    /// update from a vertex at distance d cannot give less than d − reach.
+    reach: Vec<f64>,
+    max_reach: f64,
     /// Number of obtuse corners that were split by unfolding, and that could not be
     /// (the unfolding reached a boundary or gave up); for diagnostics.
     pub obtuse_split: usize,
@@ -146,6 +151,27 @@ impl Graph {
             }
             dep_offsets.push(deps.len());
         }
+        let mut reach = vec![0.0f64; nv];
+        for (u, r) in reach.iter_mut().enumerate() {
+            for dep in &deps[dep_offsets[u]..dep_offsets[u + 1]] {
+                let link = if dep.edge.is_finite() {
+                    dep.edge
+                } else {
+                    dep_tris[dep.tris.start as usize..dep.tris.end as usize]
+                        .iter()
+                        .map(|t| {
+                            if t.a == u as u32 {
+                                t.pa.length()
+                            } else {
+                                t.pb.length()
+                            }
+                        })
+                        .fold(0.0, f64::max)
+                };
+                *r = r.max(link);
+            }
+        }
+        let max_reach = reach.iter().copied().fold(0.0, f64::max);
         let (ring_offsets, ring) = crate::polar::one_rings(mesh);
         Graph {
             dep_offsets,
@@ -154,6 +180,9 @@ impl Graph {
             ring_offsets,
             ring,
             on_boundary: mesh.on_boundary.clone(),
+            positions: mesh.vertices.clone(),
+            reach,
+            max_reach,
             obtuse_split: split,
             obtuse_unsplit: unsplit,
         }
@@ -183,6 +212,10 @@ impl Graph {
             let g = mesh.faces[face as usize];
             let kd = (0..3).find(|&i| g[i] != p && g[i] != q)?;
             let d = g[kd];
+            if d == tri[k] || d == tri[(k + 1) % 3] || d == tri[(k + 2) % 3] {
+                // The strip wrapped round to the corner's own triangle (tiny closed meshes).
+                return None;
+            }
             let pos = |i: u32| mesh.vertices[i as usize];
             let pd = unfold(
                 pp,
@@ -259,16 +292,10 @@ pub(crate) fn point_source_update(pa: DVec2, pb: DVec2, ta: f64, tb: f64) -> Opt
 fn from_centre(t: &UpdateTri, centre: u32, angle: &[f64]) -> (f64, f64) {
     if t.a == centre {
         let turn = (t.pb - t.pa).angle_to(-t.pa).abs();
-        (
-            t.pa.length(),
-            (angle[t.b as usize] + turn).rem_euclid(std::f64::consts::TAU),
-        )
+        (t.pa.length(), crate::polar::wrap(angle[t.b as usize] + turn))
     } else {
         let turn = (-t.pb).angle_to(t.pa - t.pb).abs();
-        (
-            t.pb.length(),
-            (angle[t.a as usize] - turn).rem_euclid(std::f64::consts::TAU),
-        )
+        (t.pb.length(), crate::polar::wrap(angle[t.a as usize] - turn))
     }
 }
 
@@ -345,8 +372,12 @@ pub struct Disk {
     pub truncated: bool,
 }
 
-/// Propagate from `source` until the front passes `radius` (mesh units; infinity for the whole
-/// component). With `with_angles`, also the polar angle of every accepted vertex.
+/// The geodesic disk of `radius` (mesh units; infinity for the whole component) around
+/// `source`. With `with_angles`, also the polar angle of every vertex in it.
+///
+/// The front runs on past the radius as long as a vertex beyond it can still lower one inside
+/// it (an update from distance d is at least d minus the updating link's length), so stopping
+/// at the radius does not drop or inflate vertices near the rim.
 ///
 /// An accepted vertex is reopened when a later update lowers its distance by more than a
 /// relative 1e-9: across the slivers of real meshes a vertex can be closer than the two
@@ -363,7 +394,7 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
         if scratch.state[ui] >= ACCEPTED || d > scratch.dist[ui] {
             continue;
         }
-        if d > radius {
+        if d > radius + graph.max_reach {
             break;
         }
         scratch.state[ui] = if scratch.state[ui] == FIXED {
@@ -371,6 +402,10 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
         } else {
             ACCEPTED
         };
+        if d - graph.reach[ui] > radius {
+            // Beyond the radius and too far to improve any vertex inside it.
+            continue;
+        }
         for dep in graph.deps_of(u) {
             let c = dep.vertex;
             let ci = c as usize;
@@ -378,6 +413,9 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
             if st == FIXED || st == PINNED {
                 continue;
             }
+            // No surface path is shorter than the straight chord: updates below it (possible
+            // through the virtual triangles of a split obtuse corner) are rejected.
+            let chord = (graph.positions[ci] - graph.positions[source as usize]).length() * (1.0 - 1e-12);
             let mut best = scratch.dist[ci];
             let mut best_angle = scratch.angle[ci];
             if dep.edge.is_finite() && d + dep.edge < best {
@@ -394,7 +432,7 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                         continue;
                     }
                     let (tc, angle) = from_centre(t, source, &scratch.angle);
-                    if tc < best {
+                    if tc < best && tc >= chord {
                         best = tc;
                         best_angle = angle;
                     }
@@ -406,7 +444,7 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                 }
                 let (ta, tb) = (scratch.dist[t.a as usize], scratch.dist[t.b as usize]);
                 if let Some((tc, source_at)) = point_source_update(t.pa, t.pb, ta, tb) {
-                    if tc < best {
+                    if tc < best && tc >= chord {
                         best = tc;
                         if with_angles {
                             best_angle = crate::polar::angle_through_source(

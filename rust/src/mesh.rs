@@ -124,9 +124,23 @@ impl UnionFind {
     }
 }
 
-/// A face is degenerate when it repeats a vertex or its area is below this fraction of the
-/// squared bounding-box diagonal (a scale-free "zero").
-const ZERO_AREA: f64 = 1e-14;
+/// A face is degenerate when it repeats a vertex or twice its area is below this fraction of
+/// its longest edge squared: collinear up to rounding, whatever the scale of the mesh. (A
+/// sliver with a 1e-6 rad angle is still a valid face.)
+const ZERO_AREA: f64 = 1e-12;
+
+fn is_degenerate(pos: &[DVec3], [a, b, c]: [usize; 3]) -> bool {
+    if a == b || b == c || a == c {
+        return true;
+    }
+    let (e0, e1, e2) = (pos[b] - pos[a], pos[c] - pos[b], pos[a] - pos[c]);
+    let longest = e0.length().max(e1.length()).max(e2.length());
+    if longest == 0.0 {
+        return true;
+    }
+    // Scaled to a unit longest edge, so that tiny or huge meshes neither underflow nor overflow.
+    (e0 / longest).cross(-e2 / longest).length() <= ZERO_AREA
+}
 
 struct Tally {
     kind: IssueKind,
@@ -209,22 +223,12 @@ pub fn validate(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> Vec<Issue> {
 fn topology_issues(pos: &[DVec3], faces: &[[u32; 3]]) -> Vec<Issue> {
     let nv = pos.len();
     let mut out = Vec::new();
-    let (lo, hi) = pos
-        .iter()
-        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(*p), hi.max(*p))
-        });
-    let zero_area = ZERO_AREA * (hi - lo).length_squared();
-
     let mut degenerate = Tally::new(IssueKind::DegenerateFace);
     let mut duplicate = Tally::new(IssueKind::DuplicateFace);
     let mut seen: HashMap<[u32; 3], usize> = HashMap::with_capacity(faces.len());
     let mut good = vec![true; faces.len()];
     for (f, &[a, b, c]) in faces.iter().enumerate() {
-        let area2 = (pos[b as usize] - pos[a as usize])
-            .cross(pos[c as usize] - pos[a as usize])
-            .length();
-        if a == b || b == c || a == c || 0.5 * area2 <= zero_area {
+        if is_degenerate(pos, [a as usize, b as usize, c as usize]) {
             degenerate.hit(f);
             good[f] = false;
         } else if seen.insert(sorted3([a, b, c]), f).is_some() {
@@ -246,7 +250,6 @@ fn topology_issues(pos: &[DVec3], faces: &[[u32; 3]]) -> Vec<Issue> {
     let mut nonmanifold = Tally::new(IssueKind::NonManifoldEdge);
     let mut orientation = Tally::new(IssueKind::InconsistentOrientation);
     let mut boundary = Tally::new(IssueKind::Boundary);
-    let mut components = UnionFind::new(faces.len());
     let mut edge_list: Vec<_> = edges.iter().collect();
     edge_list.sort_unstable_by_key(|(e, _)| **e);
     for (&(a, _), users) in edge_list {
@@ -257,7 +260,6 @@ fn topology_issues(pos: &[DVec3], faces: &[[u32; 3]]) -> Vec<Issue> {
                 if d0 == d1 {
                     orientation.hit(f0.max(f1));
                 }
-                components.union(f0 as u32, f1 as u32);
             }
             _ => nonmanifold.hit(users.iter().map(|u| u.0).min().unwrap_or(0)),
         }
@@ -270,9 +272,11 @@ fn topology_issues(pos: &[DVec3], faces: &[[u32; 3]]) -> Vec<Issue> {
     let mut unreferenced = Tally::new(IssueKind::UnreferencedVertex);
     let vf = vertex_faces(nv, faces, &good);
     let mut referenced = vec![false; nv];
-    for tri in faces {
+    let mut touches_dropped = vec![false; nv];
+    for (f, tri) in faces.iter().enumerate() {
         for &v in tri {
             referenced[v as usize] = true;
+            touches_dropped[v as usize] |= !good[f];
         }
     }
     for (v, &used) in referenced.iter().enumerate() {
@@ -283,7 +287,9 @@ fn topology_issues(pos: &[DVec3], faces: &[[u32; 3]]) -> Vec<Issue> {
             }
             continue;
         }
-        if edge_manifold && fan_count(v as u32, incident, faces) > 1 {
+        // Around a dropped (degenerate or duplicate) face the fan is broken by the drop, not
+        // by the mesh: that vertex is reported through the dropped face only.
+        if edge_manifold && !touches_dropped[v] && fan_count(v as u32, incident, faces) > 1 {
             nonmanifold_vertex.hit(v);
         }
     }
@@ -291,22 +297,31 @@ fn topology_issues(pos: &[DVec3], faces: &[[u32; 3]]) -> Vec<Issue> {
     orientation.push(&mut out, "faces oriented against a neighbour");
     unreferenced.push(&mut out, "vertices used by no face");
 
-    let mut roots: Vec<u32> = (0..faces.len() as u32)
-        .filter(|&f| good[f as usize])
-        .map(|f| components.find(f))
-        .collect();
-    roots.sort_unstable();
-    roots.dedup();
-    if roots.len() > 1 {
-        let second = roots[1] as usize;
-        let v = faces[second][0] as usize;
+    // Components over vertices: faces that share a vertex (or a non-manifold edge) are joined.
+    let mut components = UnionFind::new(nv);
+    for (f, &[a, b, c]) in faces.iter().enumerate() {
+        if good[f] {
+            components.union(a, b);
+            components.union(b, c);
+        }
+    }
+    let mut first_vertex_of: HashMap<u32, u32> = HashMap::new();
+    for tri in faces.iter().enumerate().filter(|(f, _)| good[*f]).map(|(_, t)| t) {
+        for &v in tri {
+            first_vertex_of.entry(components.find(v)).or_insert(v);
+        }
+    }
+    if first_vertex_of.len() > 1 {
+        let mut firsts: Vec<u32> = first_vertex_of.values().copied().collect();
+        firsts.sort_unstable();
+        let v = firsts[1] as usize;
         out.push(Issue {
             kind: IssueKind::MultipleComponents,
             index: v,
-            count: roots.len(),
+            count: firsts.len(),
             message: format!(
                 "{} connected components; the second contains vertex {v}",
-                roots.len()
+                firsts.len()
             ),
         });
     }
@@ -508,7 +523,7 @@ pub struct RepairReport {
 }
 
 /// The safe repairs, in this order: merge vertices closer than `merge_tolerance` (absolute
-/// length; 0 merges only identical coordinates), drop faces that became or were degenerate,
+/// length, finite; 0 merges only identical coordinates; groups are closed transitively), drop faces that became or were degenerate,
 /// drop duplicate faces, drop unreferenced vertices. Inputs must have finite coordinates and
 /// in-range indices (those are not safely repairable). Returns the new arrays and a report.
 #[allow(clippy::type_complexity)]
@@ -532,34 +547,39 @@ pub fn repair(
     let nv = vertices.len();
     let mut report = RepairReport::default();
 
-    // 1. Merge: snap to a grid of cell `merge_tolerance` and merge within neighbouring cells.
+    // 1. Merge: every pair closer than the tolerance joins a group (transitively, so the
+    // result does not depend on vertex order); a group is represented by its first vertex.
     let mut rep: Vec<usize> = (0..nv).collect();
-    if merge_tolerance > 0.0 {
+    if merge_tolerance > 0.0 && merge_tolerance.is_finite() {
         let cell = |p: &[f64; 3]| p.map(|c| (c / merge_tolerance).floor() as i64);
         let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
         for (i, p) in vertices.iter().enumerate() {
+            grid.entry(cell(p)).or_default().push(i);
+        }
+        let mut groups = UnionFind::new(nv);
+        for (i, p) in vertices.iter().enumerate() {
             let c = cell(p);
-            let mut found = None;
-            'search: for dx in -1..=1 {
+            for dx in -1..=1 {
                 for dy in -1..=1 {
                     for dz in -1..=1 {
-                        if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                            for &j in list {
-                                let q = &vertices[j];
-                                let d2: f64 = (0..3).map(|k| (p[k] - q[k]).powi(2)).sum();
-                                if d2 <= merge_tolerance * merge_tolerance {
-                                    found = Some(j);
-                                    break 'search;
-                                }
+                        let key = [
+                            c[0].saturating_add(dx),
+                            c[1].saturating_add(dy),
+                            c[2].saturating_add(dz),
+                        ];
+                        for &j in grid.get(&key).map_or(&[][..], |l| l.as_slice()) {
+                            let q = &vertices[j];
+                            let d2: f64 = (0..3).map(|k| (p[k] - q[k]).powi(2)).sum();
+                            if j > i && d2 <= merge_tolerance * merge_tolerance {
+                                groups.union(i as u32, j as u32);
                             }
                         }
                     }
                 }
             }
-            match found {
-                Some(j) => rep[i] = j,
-                None => grid.entry(c).or_default().push(i),
-            }
+        }
+        for (i, r) in rep.iter_mut().enumerate() {
+            *r = groups.find(i as u32) as usize;
         }
     } else {
         let mut exact: HashMap<[u64; 3], usize> = HashMap::new();
@@ -571,18 +591,11 @@ pub fn repair(
 
     // 2–3. Faces after merging: drop degenerate, then duplicates.
     let pos: Vec<DVec3> = vertices.iter().map(|v| DVec3::from_array(*v)).collect();
-    let (lo, hi) = pos
-        .iter()
-        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(*p), hi.max(*p))
-        });
-    let zero_area = ZERO_AREA * (hi - lo).length_squared();
     let mut seen = std::collections::HashSet::new();
     let mut kept: Vec<[usize; 3]> = Vec::with_capacity(faces.len());
     for tri in faces {
         let t = tri.map(|i| rep[i as usize]);
-        let area = 0.5 * (pos[t[1]] - pos[t[0]]).cross(pos[t[2]] - pos[t[0]]).length();
-        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || area <= zero_area {
+        if is_degenerate(&pos, t) {
             report.dropped_degenerate_faces += 1;
         } else if !seen.insert(sorted3(t.map(|i| i as u32))) {
             report.dropped_duplicate_faces += 1;

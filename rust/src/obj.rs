@@ -3,7 +3,9 @@
 //! tobj renumbers vertices in order of first use by a face and drops unused ones. Ground truth
 //! in correspondence benchmarks is given by vertex index, and an unused vertex is something
 //! validation must see, so the file's `v` records are read in order as well and tobj's
-//! vertices are mapped back onto them by their (identically parsed) coordinates.
+//! vertices are mapped back onto them by their coordinates, parsed identically in f64. A file
+//! with two `v` records at the same position cannot be mapped that way; it is reported as
+//! [`ObjError::Coincident`] (the Python layer then reads it with trimesh, keeping order).
 
 use std::collections::HashMap;
 
@@ -18,20 +20,28 @@ pub enum ObjError {
     NoMesh { path: String },
     #[error("OBJ file {path}: a face uses a vertex whose position is not among the file's `v` records")]
     Unmatched { path: String },
+    #[error("OBJ file {path}: vertices {first} and {second} are at the same position")]
+    Coincident {
+        path: String,
+        first: usize,
+        second: usize,
+    },
 }
 
-fn file_positions(text: &str) -> Vec<[f32; 3]> {
+fn file_positions(text: &str) -> Vec<[f64; 3]> {
     text.lines()
-        .filter_map(|l| l.trim_start().strip_prefix("v "))
-        .map(|rest| {
-            let mut it = rest
-                .split_whitespace()
-                .map(|t| t.parse::<f32>().unwrap_or(f32::NAN));
-            [
-                it.next().unwrap_or(f32::NAN),
-                it.next().unwrap_or(f32::NAN),
-                it.next().unwrap_or(f32::NAN),
-            ]
+        .filter_map(|l| {
+            let mut tokens = l.split_whitespace();
+            (tokens.next() == Some("v")).then_some(tokens)
+        })
+        .map(|mut tokens| {
+            let mut next = || {
+                tokens
+                    .next()
+                    .and_then(|t| t.parse::<f64>().ok())
+                    .unwrap_or(f64::NAN)
+            };
+            [next(), next(), next()]
         })
         .collect()
 }
@@ -39,10 +49,12 @@ fn file_positions(text: &str) -> Vec<[f32; 3]> {
 /// Vertices (V, 3) in file order and triangles (F, 3) of all objects in the file.
 #[allow(clippy::type_complexity)]
 pub fn load_obj(path: &str) -> Result<(Vec<[f64; 3]>, Vec<[i64; 3]>), ObjError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ObjError::Io {
+    let bytes = std::fs::read(path).map_err(|source| ObjError::Io {
         path: path.into(),
         source,
     })?;
+    // Comments in other encodings must not make the file unreadable.
+    let text = String::from_utf8_lossy(&bytes);
     let options = tobj::LoadOptions {
         triangulate: true,
         ignore_points: true,
@@ -57,11 +69,16 @@ pub fn load_obj(path: &str) -> Result<(Vec<[f64; 3]>, Vec<[i64; 3]>), ObjError> 
         source,
     })?;
     let positions = file_positions(&text);
-    // Each coordinate triple → the first file vertex that carries it. Coincident vertices
-    // (a broken mesh anyway) resolve to the first; the others then show up as unreferenced.
-    let mut by_bits: HashMap<[u32; 3], usize> = HashMap::new();
+    let mut by_bits: HashMap<[u64; 3], usize> = HashMap::with_capacity(positions.len());
     for (i, p) in positions.iter().enumerate() {
-        by_bits.entry(p.map(f32::to_bits)).or_insert(i);
+        if let Some(&first) = by_bits.get(&p.map(f64::to_bits)) {
+            return Err(ObjError::Coincident {
+                path: path.into(),
+                first,
+                second: i,
+            });
+        }
+        by_bits.insert(p.map(f64::to_bits), i);
     }
     let mut faces = Vec::new();
     for m in &models {
@@ -83,6 +100,6 @@ pub fn load_obj(path: &str) -> Result<(Vec<[f64; 3]>, Vec<[i64; 3]>), ObjError> 
     if faces.is_empty() {
         return Err(ObjError::NoMesh { path: path.into() });
     }
-    let vertices = positions.iter().map(|p| p.map(f64::from)).collect();
+    let vertices = positions;
     Ok((vertices, faces))
 }

@@ -54,16 +54,19 @@ pub struct PatchParams {
     pub interpolation: Interpolation,
 }
 
+/// Most bins per disk (n_rho · n_theta); the thesis uses 80.
+pub const MAX_BINS: usize = 1 << 16;
+
 /// Errors of bad parameters.
 #[derive(Debug, thiserror::Error)]
 pub enum PatchError {
     #[error("radius must be positive and finite, got {0}")]
     Radius(f64),
-    #[error("n_rho and n_theta must be at least 1, got {0} and {1}")]
+    #[error("n_rho and n_theta must be at least 1 and n_rho·n_theta at most 65536, got {0} and {1}")]
     Bins(usize, usize),
     #[error("softness parameters must be positive and prune in [0, 1): {0:?}")]
     Soft(Interpolation),
-    #[error("the operator would have {0} non-zeros, more than a 32-bit index can address")]
+    #[error("the operator would have {0} rows or non-zeros, more than a 32-bit index can address")]
     TooLarge(usize),
 }
 
@@ -84,6 +87,9 @@ pub struct PatchOperator {
     pub empty: Vec<u32>,
     /// Bins (rows) whose centre fell outside the triangulated disk (barycentric only).
     pub outside_bins: usize,
+    /// Disk vertices left out of a polar chart: coincident with an earlier one, or not
+    /// representable by spade (barycentric only).
+    pub skipped_chart_points: usize,
 }
 
 /// Build the patch operator of `mesh` (with its fast-marching `graph`).
@@ -109,7 +115,7 @@ fn check(p: &PatchParams) -> Result<(), PatchError> {
     if !(p.radius.is_finite() && p.radius > 0.0) {
         return Err(PatchError::Radius(p.radius));
     }
-    if p.n_rho == 0 || p.n_theta == 0 {
+    if p.n_rho == 0 || p.n_theta == 0 || p.n_rho.checked_mul(p.n_theta).is_none_or(|b| b > MAX_BINS) {
         return Err(PatchError::Bins(p.n_rho, p.n_theta));
     }
     if let Interpolation::Soft {
@@ -130,12 +136,17 @@ struct Rows {
     counts: Vec<u32>,
     entries: Vec<(u32, f32)>,
     outside: usize,
+    skipped_points: usize,
 }
 
 /// Build the operator from precomputed disks with angles.
 pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<PatchOperator, PatchError> {
     check(params)?;
     let n = mesh.n_vertices();
+    let bins = params.n_rho * params.n_theta;
+    if n.saturating_mul(bins) >= i32::MAX as usize {
+        return Err(PatchError::TooLarge(n.saturating_mul(bins)));
+    }
     let areas = mesh.vertex_areas();
     let per_centre: Vec<Rows> = (0..n)
         .into_par_iter()
@@ -168,7 +179,6 @@ pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<Pa
     if nnz > i32::MAX as usize {
         return Err(PatchError::TooLarge(nnz));
     }
-    let bins = params.n_rho * params.n_theta;
     let mut op = PatchOperator {
         n_rows: n * bins,
         n_cols: n,
@@ -178,6 +188,7 @@ pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<Pa
         truncated: disks.truncated.clone(),
         empty: disks.empty.clone(),
         outside_bins: 0,
+        skipped_chart_points: 0,
     };
     op.indptr.push(0);
     for rows in per_centre {
@@ -191,6 +202,7 @@ pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<Pa
             op.data.push(w);
         }
         op.outside_bins += rows.outside;
+        op.skipped_chart_points += rows.skipped_points;
     }
     Ok(op)
 }
@@ -214,6 +226,7 @@ fn soft_rows(
         counts: Vec::with_capacity(nr * nt),
         entries: Vec::new(),
         outside: 0,
+        skipped_points: 0,
     };
     // Separable memberships: radial (nr × m) and angular (nt × m).
     weights.clear();
@@ -241,6 +254,25 @@ fn soft_rows(
                 row[j] = radial[b * m + j] * angular[t * m + j];
                 max = max.max(row[j]);
             }
+            if max <= f64::MIN_POSITIVE {
+                // Every product underflowed (tiny sigmas): redo this row in the log domain.
+                let log_w: Vec<f64> = (0..m)
+                    .map(|j| {
+                        log_membership(rho[j] - (b as f64 + 0.5) * ring, sr, areas[members[j] as usize])
+                            + if members[j] == centre {
+                                0.0
+                            } else {
+                                let dt = crate::polar::angle_difference(theta[j], TAU * t as f64 / nt as f64);
+                                -(dt * dt) / (st * st)
+                            }
+                    })
+                    .collect();
+                let top = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                for j in 0..m {
+                    row[j] = (log_w[j] - top).exp();
+                }
+                max = 1.0;
+            }
             let cut = prune * max;
             let total: f64 = row.iter().filter(|&&w| w >= cut && w > 0.0).sum();
             let mut count = 0;
@@ -256,6 +288,11 @@ fn soft_rows(
         }
     }
     rows
+}
+
+/// log(exp(−dr²/σ²) · area).
+fn log_membership(dr: f64, sigma: f64, area: f64) -> f64 {
+    -(dr * dr) / (sigma * sigma) + area.ln()
 }
 
 /// A disk vertex placed in its polar chart, remembering its place in the disk.
@@ -279,12 +316,16 @@ fn barycentric_rows(_centre: u32, members: &[u32], rho: &[f64], theta: &[f64], p
         counts: Vec::with_capacity(nr * nt),
         entries: Vec::new(),
         outside: 0,
+        skipped_points: 0,
     };
     let mut tri: DelaunayTriangulation<ChartPoint> = DelaunayTriangulation::new();
     for (j, (&r, &t)) in rho.iter().zip(theta).enumerate() {
         let position = spade::Point2::new(r * t.cos(), r * t.sin());
-        // Coincident chart points (possible on degenerate disks) keep the first vertex.
-        let _ = tri.insert(ChartPoint { position, member: j });
+        // Coincident chart points keep the first vertex (spade would overwrite it), and a
+        // point spade cannot represent (|x| > 3e60 or 0 < |x| < 2e-43) is counted.
+        if tri.locate_vertex(position).is_some() || tri.insert(ChartPoint { position, member: j }).is_err() {
+            rows.skipped_points += 1;
+        }
     }
     let interpolator = tri.barycentric();
     let mut weights = Vec::with_capacity(3);
@@ -297,9 +338,13 @@ fn barycentric_rows(_centre: u32, members: &[u32], rho: &[f64], theta: &[f64], p
             bin.clear();
             if tri.num_inner_faces() > 0 {
                 interpolator.get_weights(q, &mut weights);
-                for &(h, w) in &weights {
-                    if w > 0.0 {
-                        bin.push((members[tri.vertex(h).data().member], w as f32));
+                // A sliver hull face (collinear chart points, e.g. spokes along a straight
+                // boundary) gives non-finite weights: treat the bin as outside.
+                if weights.iter().all(|&(_, w)| w.is_finite()) {
+                    for &(h, w) in &weights {
+                        if w > 0.0 {
+                            bin.push((members[tri.vertex(h).data().member], w as f32));
+                        }
                     }
                 }
             }

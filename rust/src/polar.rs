@@ -69,7 +69,7 @@ pub(crate) fn one_rings(mesh: &Mesh) -> (Vec<usize>, Vec<(u32, f64, f64)>) {
         let scale = if interior && acc > 0.0 { TAU / acc } else { 1.0 };
         for (v, a) in fan {
             let len = (pos(v) - mesh.vertices[s]).length();
-            ring.push((v, len, (a * scale).rem_euclid(TAU)));
+            ring.push((v, len, wrap(a * scale)));
         }
         offsets.push(ring.len());
     }
@@ -98,7 +98,18 @@ pub(crate) fn angle_through_source(theta_a: f64, theta_b: f64, pa: DVec2, pb: DV
     } else {
         0.5
     };
-    (theta_a + alpha * arc).rem_euclid(TAU)
+    wrap(theta_a + alpha * arc)
+}
+
+/// `a` wrapped into [0, 2π) (`rem_euclid` alone can round a tiny negative angle up to 2π).
+#[inline]
+pub(crate) fn wrap(a: f64) -> f64 {
+    let w = a.rem_euclid(TAU);
+    if w >= TAU {
+        0.0
+    } else {
+        w
+    }
 }
 
 /// Smallest signed difference `a - b` of two angles, in (−π, π].
