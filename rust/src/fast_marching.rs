@@ -375,9 +375,9 @@ pub struct Disk {
 /// The geodesic disk of `radius` (mesh units; infinity for the whole component) around
 /// `source`. With `with_angles`, also the polar angle of every vertex in it.
 ///
-/// The front runs on past the radius as long as a vertex beyond it can still lower one inside
-/// it (an update from distance d is at least d minus the updating link's length), so stopping
-/// at the radius does not drop or inflate vertices near the rim.
+/// Vertices just beyond the radius are still accepted and used as partners in the triangle
+/// updates of vertices inside it (an update from distance d is at least d minus the length of
+/// the link), so stopping at the radius does not drop or inflate vertices near the rim.
 ///
 /// An accepted vertex is reopened when a later update lowers its distance by more than a
 /// relative 1e-9: across the slivers of real meshes a vertex can be closer than the two
@@ -402,8 +402,11 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
         } else {
             ACCEPTED
         };
-        if d - graph.reach[ui] > radius {
-            // Beyond the radius and too far to improve any vertex inside it.
+        // A vertex beyond the radius matters only as an update partner for vertices inside
+        // it, and an update through a link is at least d minus the link's length: vertices
+        // farther than their longest link beyond the radius are settled but not propagated.
+        let beyond = d > radius;
+        if beyond && d - graph.reach[ui] > radius {
             continue;
         }
         for dep in graph.deps_of(u) {
@@ -413,11 +416,12 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
             if st == FIXED || st == PINNED {
                 continue;
             }
-            // No surface path is shorter than the straight chord: updates below it (possible
-            // through the virtual triangles of a split obtuse corner) are rejected.
-            let chord = (graph.positions[ci] - graph.positions[source as usize]).length() * (1.0 - 1e-12);
             let mut best = scratch.dist[ci];
             let mut best_angle = scratch.angle[ci];
+            // No surface path is shorter than the straight chord: triangle updates below it
+            // (possible through the virtual triangles of a split obtuse corner) are rejected.
+            let chord =
+                |c: usize| (graph.positions[c] - graph.positions[source as usize]).length() * (1.0 - 1e-12);
             if dep.edge.is_finite() && d + dep.edge < best {
                 best = d + dep.edge;
                 best_angle = scratch.angle[ui];
@@ -432,7 +436,7 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                         continue;
                     }
                     let (tc, angle) = from_centre(t, source, &scratch.angle);
-                    if tc < best && tc >= chord {
+                    if tc < best && tc >= chord(ci) {
                         best = tc;
                         best_angle = angle;
                     }
@@ -444,7 +448,7 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
                 }
                 let (ta, tb) = (scratch.dist[t.a as usize], scratch.dist[t.b as usize]);
                 if let Some((tc, source_at)) = point_source_update(t.pa, t.pb, ta, tb) {
-                    if tc < best && tc >= chord {
+                    if tc < best && tc >= chord(ci) {
                         best = tc;
                         if with_angles {
                             best_angle = crate::polar::angle_through_source(
@@ -463,7 +467,8 @@ pub fn march(graph: &Graph, source: u32, radius: f64, with_angles: bool, scratch
             } else {
                 scratch.dist[ci]
             };
-            if best < bound {
+            // Beyond the radius, only values that can still matter to the disk are kept.
+            if best < bound && (!beyond || best - graph.reach[ci] <= radius) {
                 scratch.set(c, best, best_angle, TENTATIVE);
             }
         }
