@@ -52,27 +52,12 @@ pub fn geodesic_diameter(mesh: &Mesh, graph: &Graph, samples: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::{Accept, Mesh};
+    use crate::mesh::tests::grid_mesh;
 
     #[test]
     fn diameter_of_a_long_strip() {
         let (nx, ny) = (41usize, 5usize);
-        let mut v = Vec::new();
-        for i in 0..nx {
-            for j in 0..ny {
-                v.push([i as f64 * 0.5, j as f64 * 0.5, 0.0]);
-            }
-        }
-        let mut f = Vec::new();
-        for i in 0..nx - 1 {
-            for j in 0..ny - 1 {
-                let a = (i * ny + j) as i64;
-                let (b, c, d) = (a + ny as i64, a + 1, a + ny as i64 + 1);
-                f.push([a, b, d]);
-                f.push([a, d, c]);
-            }
-        }
-        let mesh = Mesh::new(&v, &f, Accept::default()).unwrap();
+        let mesh = grid_mesh(nx, ny, |i, j| [i as f64 * 0.5, j as f64 * 0.5, 0.0]);
         let g = Graph::new(&mesh);
         let d = geodesic_diameter(&mesh, &g, 4);
         let exact = (20.0f64 * 20.0 + 2.0 * 2.0).sqrt();

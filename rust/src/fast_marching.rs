@@ -571,38 +571,33 @@ fn sort_disk(d: Disk) -> Disk {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::{Accept, Mesh};
+    use crate::mesh::tests::grid_mesh;
+    use crate::mesh::Mesh;
 
     /// A flat, jittered grid: geodesic distance equals Euclidean distance.
     pub fn plane(n: usize, jitter: f64) -> Mesh {
-        let mut v = Vec::new();
         let mut seed = 12345u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 33) as f64 / (1u64 << 31) as f64) - 0.5
-        };
-        for i in 0..n {
-            for j in 0..n {
-                let (dx, dy) = if i > 0 && j > 0 && i < n - 1 && j < n - 1 {
+        let offsets: Vec<(f64, f64)> = (0..n * n)
+            .map(|k| {
+                let mut rnd = || {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    ((seed >> 33) as f64 / (1u64 << 31) as f64) - 0.5
+                };
+                let (i, j) = (k / n, k % n);
+                let inner = i > 0 && j > 0 && i < n - 1 && j < n - 1;
+                if inner {
                     (jitter * rnd(), jitter * rnd())
                 } else {
                     (0.0, 0.0)
-                };
-                v.push([i as f64 + dx, j as f64 + dy, 0.0]);
-            }
-        }
-        let mut f = Vec::new();
-        for i in 0..n - 1 {
-            for j in 0..n - 1 {
-                let a = (i * n + j) as i64;
-                let (b, c, d) = (a + n as i64, a + 1, a + n as i64 + 1);
-                f.push([a, b, d]);
-                f.push([a, d, c]);
-            }
-        }
-        Mesh::new(&v, &f, Accept::default()).unwrap()
+                }
+            })
+            .collect();
+        grid_mesh(n, n, |i, j| {
+            let (dx, dy) = offsets[i * n + j];
+            [i as f64 + dx, j as f64 + dy, 0.0]
+        })
     }
 
     #[test]

@@ -658,6 +658,25 @@ pub(crate) mod tests {
         (v, f)
     }
 
+    /// An `nx` × `ny` grid of vertices at `position(i, j)`, two triangles per cell,
+    /// counter-clockwise when i runs along x and j along y.
+    pub fn grid_mesh(nx: usize, ny: usize, position: impl Fn(usize, usize) -> [f64; 3]) -> Mesh {
+        let v: Vec<[f64; 3]> = (0..nx)
+            .flat_map(|i| (0..ny).map(move |j| (i, j)))
+            .map(|(i, j)| position(i, j))
+            .collect();
+        let mut f = Vec::new();
+        for i in 0..nx - 1 {
+            for j in 0..ny - 1 {
+                let a = (i * ny + j) as i64;
+                let (b, c, d) = (a + ny as i64, a + 1, a + ny as i64 + 1);
+                f.push([a, b, d]);
+                f.push([a, d, c]);
+            }
+        }
+        Mesh::new(&v, &f, Accept::default()).unwrap()
+    }
+
     fn kinds(v: &[[f64; 3]], f: &[[i64; 3]]) -> Vec<IssueKind> {
         validate(v, f).iter().map(|i| i.kind).collect()
     }

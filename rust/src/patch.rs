@@ -369,30 +369,18 @@ fn barycentric_rows(_centre: u32, members: &[u32], rho: &[f64], theta: &[f64], p
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::{Accept, Mesh};
+    use crate::mesh::tests::grid_mesh;
+    use crate::mesh::Mesh;
 
     fn bumpy_plane(n: usize) -> Mesh {
-        let mut v = Vec::new();
-        for i in 0..n {
-            for j in 0..n {
-                let (x, y) = (i as f64, j as f64);
-                v.push([
-                    x + 0.2 * (y * 0.7).sin(),
-                    y,
-                    0.3 * (x * 0.4).sin() * (y * 0.3).cos(),
-                ]);
-            }
-        }
-        let mut f = Vec::new();
-        for i in 0..n - 1 {
-            for j in 0..n - 1 {
-                let a = (i * n + j) as i64;
-                let (b, c, d) = (a + n as i64, a + 1, a + n as i64 + 1);
-                f.push([a, b, d]);
-                f.push([a, d, c]);
-            }
-        }
-        Mesh::new(&v, &f, Accept::default()).unwrap()
+        grid_mesh(n, n, |i, j| {
+            let (x, y) = (i as f64, j as f64);
+            [
+                x + 0.2 * (y * 0.7).sin(),
+                y,
+                0.3 * (x * 0.4).sin() * (y * 0.3).cos(),
+            ]
+        })
     }
 
     fn row_sums(op: &PatchOperator) -> Vec<f64> {

@@ -126,7 +126,7 @@ pub fn angle_difference(a: f64, b: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::fast_marching::{all_disks, Graph};
-    use crate::mesh::{Accept, Mesh};
+    use crate::mesh::tests::grid_mesh;
 
     #[test]
     fn angle_through_a_virtual_source_is_exact_in_the_plane() {
@@ -141,23 +141,10 @@ mod tests {
     #[test]
     fn polar_angles_on_a_plane_match_atan2_up_to_rotation() {
         let n = 25usize;
-        let mut v = Vec::new();
-        for i in 0..n {
-            for j in 0..n {
-                let jit = if i % 2 == 1 { 0.3 } else { 0.0 };
-                v.push([i as f64 + 0.1 * ((j * 7 % 5) as f64) * jit, j as f64, 0.0]);
-            }
-        }
-        let mut f = Vec::new();
-        for i in 0..n - 1 {
-            for j in 0..n - 1 {
-                let a = (i * n + j) as i64;
-                let (b, c, d) = (a + n as i64, a + 1, a + n as i64 + 1);
-                f.push([a, b, d]);
-                f.push([a, d, c]);
-            }
-        }
-        let mesh = Mesh::new(&v, &f, Accept::default()).unwrap();
+        let mesh = grid_mesh(n, n, |i, j| {
+            let jit = if i % 2 == 1 { 0.3 } else { 0.0 };
+            [i as f64 + 0.1 * ((j * 7 % 5) as f64) * jit, j as f64, 0.0]
+        });
         let graph = Graph::new(&mesh);
         let disks = all_disks(&graph, mesh.n_vertices(), 5.0, true);
         let c = 12 * n + 12;
