@@ -50,6 +50,14 @@ class Mesh:
         prune: float = 0.01,
         threads: int | None = None,
     ) -> dict: ...
+    def laplacian(
+        self, mass: str = "voronoi"
+    ) -> tuple[
+        npt.NDArray[np.int32],
+        npt.NDArray[np.int32],
+        npt.NDArray[np.float64],
+        npt.NDArray[np.float64],
+    ]: ...
     def shot(
         self, radius: float, n_bins: int = 16, threads: int | None = None
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]: ...

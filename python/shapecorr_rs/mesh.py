@@ -240,6 +240,15 @@ class Mesh:
             skipped_chart_points=out["skipped_chart_points"],
         )
 
+    def laplacian(self, mass: Literal["voronoi", "barycentric"] = "voronoi"):
+        """Cotangent Laplace–Beltrami operator: (stiffness (V, V) csr_array, symmetric positive
+        semi-definite with zero row sums; mass (V,) lumped vertex areas, mesh units squared).
+        The eigenproblem is ``stiffness @ phi = lambda * diag(mass) @ phi``."""
+        rows, cols, values, m = self._native.laplacian(mass)
+        n = self.n_vertices
+        stiffness = sp.coo_array((values, (rows, cols)), shape=(n, n)).tocsr()
+        return stiffness, m
+
     def shot(
         self,
         radius: float = 0.05,

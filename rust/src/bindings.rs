@@ -310,6 +310,38 @@ impl PyMesh {
         Ok(d)
     }
 
+    /// Cotangent stiffness as COO (rows int32, cols int32, values float64; duplicates to be
+    /// summed) and the lumped mass diagonal (V,) float64.
+    #[pyo3(signature = (mass="voronoi"))]
+    #[allow(clippy::type_complexity)]
+    fn laplacian<'py>(
+        &self,
+        py: Python<'py>,
+        mass: &str,
+    ) -> PyResult<(
+        Bound<'py, PyArray1<i32>>,
+        Bound<'py, PyArray1<i32>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<f64>>,
+    )> {
+        let kind = match mass {
+            "voronoi" => crate::laplacian::MassKind::Voronoi,
+            "barycentric" => crate::laplacian::MassKind::Barycentric,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "mass must be 'voronoi' or 'barycentric', got {other:?}"
+                )))
+            }
+        };
+        let l = heavy(py, None, || crate::laplacian::laplacian(&self.mesh, kind))?;
+        Ok((
+            PyArray1::from_vec(py, l.rows),
+            PyArray1::from_vec(py, l.cols),
+            PyArray1::from_vec(py, l.values),
+            PyArray1::from_vec(py, l.mass),
+        ))
+    }
+
     /// SHOT descriptors: (descriptors float32 (V, 32·(n_bins+1)), sparse_support int64).
     #[pyo3(signature = (radius, n_bins=16, threads=None))]
     fn shot<'py>(

@@ -8,6 +8,7 @@
 
 pub mod diameter;
 pub mod fast_marching;
+pub mod laplacian;
 pub mod mesh;
 pub mod obj;
 pub mod parallel;
