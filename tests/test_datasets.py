@@ -1,0 +1,81 @@
+"""Dataset readers on the shared benchmark data and on folders the tests write."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import data_root, sphere
+from shapecorr import datasets
+
+ROOT = data_root()
+needs = pytest.mark.skipif(not (ROOT / "MPI-FAUST").is_dir(), reason=f"no benchmark data in {ROOT}")
+
+
+@needs
+def test_faust_has_the_standard_split_and_identity_labels():
+    ds = datasets.faust(ROOT / "MPI-FAUST")
+    assert len(ds.samples) == 100 and ds.n_classes == 6890
+    assert len(ds.split("train")) == 80 and ds.split("test")[0].name == "tr_reg_080"
+    s = ds.samples[17]
+    v, f = s.arrays()
+    assert v.shape == (6890, 3) and f.shape == (13776, 3)
+    np.testing.assert_array_equal(s.labels(), np.arange(6890))
+
+
+@needs
+def test_faust_5k_labels_land_on_the_same_body_points_as_the_registration():
+    reg = datasets.faust(ROOT / "MPI-FAUST").samples[5]
+    ds = datasets.faust_5k(ROOT / "FAUST_5k")
+    s = next(x for x in ds.samples if x.name == reg.name)
+    labels = s.labels()
+    known = labels >= 0
+    # The 5000 .vts rows name about 3500 distinct vertices of each remeshed shape (measured
+    # 69 % of tr_reg_005); the rest stay unknown (−1).
+    assert 0.6 < known.mean() < 0.8 and labels.max() < 6890
+    v5, _ = s.arrays()
+    vr, _ = reg.arrays()
+    # Each remeshed shape is rescaled by its own factor: fit scale + shift, then compare.
+    a, b = v5[known], vr[labels[known]]
+    ac, bc = a - a.mean(0), b - b.mean(0)
+    scale = np.sum(ac * bc) / np.sum(ac * ac)
+    err = np.linalg.norm(scale * ac - bc, axis=1)
+    diag = np.linalg.norm(vr.max(0) - vr.min(0))
+    assert np.median(err) < 0.01 * diag, np.median(err) / diag
+
+
+@needs
+def test_tosca_labels_index_dog0_and_are_identity_within_dogs():
+    ds = datasets.tosca(ROOT / "TOSCA", test=("horse",))
+    names = [s.name for s in ds.samples]
+    assert names[:3] == ["cat0", "cat1", "cat2"] and "horse17" in names
+    assert ds.reference == "dog0" and ds.n_classes == 25290
+    assert {s.split for s in ds.samples if s.name.startswith("horse")} == {"test"}
+    by_name = {s.name: s for s in ds.samples}
+    np.testing.assert_array_equal(by_name["dog5"].labels(), np.arange(25290))
+    for cls, n in [("cat3", 27894), ("horse6", 19248)]:
+        lab = by_name[cls].labels()
+        assert lab.shape == (n,) and lab.min() >= 0 and lab.max() < 25290
+        assert len(np.unique(lab)) > 0.3 * n  # a spread-out map, not a collapse
+
+
+def test_folder_reads_meshes_and_optional_labels(tmp_path):
+    v, f = sphere(1)
+    for name in ["b", "a"]:
+        trimesh.Trimesh(v, f, process=False).export(tmp_path / f"{name}.off")
+    np.savetxt(tmp_path / "b.labels.txt", np.arange(len(v))[::-1], fmt="%d")
+    (tmp_path / "notes.txt").write_text("not a mesh")
+    ds = datasets.folder(tmp_path, test=("b",))
+    assert [s.name for s in ds.samples] == ["a", "b"] and ds.reference == "a"
+    assert ds.n_classes == len(v)
+    np.testing.assert_array_equal(ds.samples[0].labels(), -1)
+    np.testing.assert_array_equal(ds.samples[1].labels(), np.arange(len(v))[::-1])
+    assert ds.split("test")[0].name == "b"
+
+
+def test_missing_folders_are_named():
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        datasets.faust("/nowhere/MPI-FAUST")
+    with pytest.raises(FileNotFoundError, match="dataset folder"):
+        datasets.folder("/nowhere")
