@@ -51,18 +51,22 @@ class PatchOperator:
 
     def to_torch(self, device=None):
         """The same matrix as a ``torch.sparse_csr_tensor``, sharing memory on the CPU."""
-        import warnings
-
-        import torch
-
-        m = self.matrix
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta")
-            t = torch.sparse_csr_tensor(
-                torch.from_numpy(m.indptr),
-                torch.from_numpy(m.indices),
-                torch.from_numpy(m.data),
-                size=m.shape,
-                check_invariants=False,  # built sorted and in range by construction
-            )
+        t = csr_to_torch(self.matrix)
         return t if device is None else t.to(device)
+
+
+def csr_to_torch(matrix: sp.csr_array):
+    """A scipy CSR matrix as a ``torch.sparse_csr_tensor`` over the same memory (CPU)."""
+    import warnings
+
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta")
+        return torch.sparse_csr_tensor(
+            torch.from_numpy(matrix.indptr),
+            torch.from_numpy(matrix.indices),
+            torch.from_numpy(matrix.data),
+            size=matrix.shape,
+            check_invariants=False,  # built sorted and in range by construction
+        )

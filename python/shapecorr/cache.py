@@ -1,0 +1,175 @@
+"""Per-shape training inputs and their on-disk cache.
+
+One shape → one ``.npz`` file holding its descriptors, its patch operator (CSR arrays) and
+its labels, keyed by a hash of the mesh arrays and of every parameter that shaped them, so a
+changed mesh or setting never reuses a stale file. Files are written to a temporary name in
+the same folder and renamed into place, so an interrupted run leaves no partial file.
+
+File format (``numpy.savez``, no pickles):
+``descriptors`` (V, D) float32; ``descriptor_names`` (D,) str — block name per column;
+``patch_indptr`` (V·Nρ·Nθ + 1,) int32, ``patch_indices`` int32, ``patch_data`` float32,
+``patch_shape`` (2,) int64; ``labels`` (V,) int64 (−1 unknown); ``evals`` (k,) float64;
+``meta`` () str — the JSON of :class:`PrecomputeConfig` and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+import shapecorr_rs as sc
+from shapecorr import spectral
+
+FORMAT_VERSION = 1
+DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
+
+
+@dataclass(frozen=True)
+class PrecomputeConfig:
+    """Everything that determines a cached sample. Radii are fractions of the geodesic
+    diameter. ``descriptors`` picks and orders the blocks: ``gv`` (150-d geometry vector),
+    ``hks`` (101-d), ``wks`` (100-d), ``shot`` (544-d); the thesis uses gv+hks+shot (795-d)."""
+
+    descriptors: tuple[str, ...] = ("gv", "hks", "shot")
+    n_eigen: int = 300
+    mass: str = "voronoi"
+    gv_basis: int = 150
+    hks_times: int = 101
+    wks_energies: int = 100
+    shot_radius: float = 0.05
+    shot_bins: int = 16
+    radius: float = 0.01
+    n_rho: int = 5
+    n_theta: int = 16
+    interpolation: str = "soft"
+
+    def __post_init__(self):
+        unknown = [d for d in self.descriptors if d not in DESCRIPTOR_BLOCKS]
+        if unknown or not self.descriptors:
+            raise ValueError(
+                f"descriptors must be a non-empty selection of {DESCRIPTOR_BLOCKS}, got "
+                f"{self.descriptors}"
+            )
+
+
+def cache_key(vertices: np.ndarray, faces: np.ndarray, config: PrecomputeConfig, gv_range) -> str:
+    """SHA-256 over the mesh arrays, the config, the geometry-vector range and the format."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    h.update(json.dumps(dataclasses.asdict(config), sort_keys=True).encode())
+    h.update(repr((None if gv_range is None else float(gv_range), FORMAT_VERSION)).encode())
+    return h.hexdigest()
+
+
+def precompute_shape(
+    mesh: sc.Mesh,
+    labels: np.ndarray,
+    config: PrecomputeConfig,
+    gv_range: float | None = None,
+    threads: int | None = None,
+) -> dict[str, np.ndarray]:
+    """The arrays of one cached sample (see the module docstring) for a validated mesh.
+
+    ``gv_range`` is λ_max of the geometry vector, fitted on the training shapes
+    (:func:`shapecorr.spectral.fit_geometry_vector_range`); it is required when ``gv`` is
+    selected.
+    """
+    labels = np.asarray(labels, dtype=np.int64)
+    if labels.shape != (mesh.n_vertices,):
+        raise ValueError(f"labels must have shape ({mesh.n_vertices},), got {labels.shape}")
+    spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
+    blocks, names = [], []
+    for block in config.descriptors:
+        if block == "gv":
+            if gv_range is None:
+                raise ValueError("the geometry vector needs gv_range, fitted on training shapes")
+            d = spectral.geometry_vector(spectrum, gv_range, config.gv_basis)
+        elif block == "hks":
+            d = spectral.hks(spectrum, config.hks_times)
+        elif block == "wks":
+            d = spectral.wks(spectrum, config.wks_energies)
+        else:
+            d = mesh.shot(config.shot_radius, n_bins=config.shot_bins, threads=threads).descriptors
+        blocks.append(np.asarray(d, dtype=np.float32))
+        names += [block] * d.shape[1]
+    op = mesh.patch_operator(
+        config.radius,
+        n_rho=config.n_rho,
+        n_theta=config.n_theta,
+        interpolation=config.interpolation,
+        threads=threads,
+    )
+    m = op.matrix
+    return {
+        "descriptors": np.concatenate(blocks, axis=1),
+        "descriptor_names": np.array(names),
+        "patch_indptr": m.indptr.astype(np.int32, copy=False),
+        "patch_indices": m.indices.astype(np.int32, copy=False),
+        "patch_data": m.data.astype(np.float32, copy=False),
+        "patch_shape": np.array(m.shape, dtype=np.int64),
+        "labels": labels,
+        "evals": spectrum.evals,
+    }
+
+
+def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
+    """Write ``arrays`` and ``meta`` to ``path`` (.npz): temporary file, fsync, rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@dataclass(frozen=True)
+class CachedSample:
+    """A cached sample read back: descriptors (V, D) float32, patch (V·Nρ·Nθ, V) csr_array,
+    labels (V,) int64, evals (k,), meta (dict)."""
+
+    descriptors: np.ndarray
+    descriptor_names: np.ndarray
+    patch: sp.csr_array
+    labels: np.ndarray
+    evals: np.ndarray
+    meta: dict
+
+    def to_torch(self, device=None):
+        """(descriptors, patch operator, labels) as torch tensors (CSR for the operator)."""
+        import torch
+
+        from shapecorr_rs.patch import csr_to_torch
+
+        patch = csr_to_torch(self.patch)
+        out = (torch.from_numpy(self.descriptors), patch, torch.from_numpy(self.labels))
+        return out if device is None else tuple(t.to(device) for t in out)
+
+
+def read_sample(path: Path) -> CachedSample:
+    """Read a cache file written by :func:`write_atomic` (no pickles are loaded)."""
+    with np.load(path, allow_pickle=False) as z:
+        shape = tuple(int(x) for x in z["patch_shape"])
+        patch = sp.csr_array((z["patch_data"], z["patch_indices"], z["patch_indptr"]), shape=shape)
+        return CachedSample(
+            descriptors=z["descriptors"],
+            descriptor_names=z["descriptor_names"],
+            patch=patch,
+            labels=z["labels"],
+            evals=z["evals"],
+            meta=json.loads(str(z["meta"])),
+        )

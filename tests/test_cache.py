@@ -1,0 +1,85 @@
+"""Per-shape precompute and the atomic, keyed cache."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import shapecorr_rs as sc
+from conftest import bumpy_ellipsoid
+from shapecorr import cache
+
+CONFIG = cache.PrecomputeConfig(n_eigen=30, radius=0.05)
+
+
+@pytest.fixture(scope="module")
+def shape():
+    v, f = bumpy_ellipsoid(3)
+    return v, f, sc.Mesh(v, f)
+
+
+@pytest.fixture(scope="module")
+def arrays(shape):
+    _, _, mesh = shape
+    return cache.precompute_shape(mesh, np.arange(mesh.n_vertices), CONFIG, gv_range=50.0)
+
+
+def test_thesis_input_is_795_dimensional(arrays, shape):
+    n = shape[2].n_vertices
+    assert arrays["descriptors"].shape == (n, 150 + 101 + 544)
+    assert arrays["descriptors"].dtype == np.float32 and np.isfinite(arrays["descriptors"]).all()
+    names = arrays["descriptor_names"]
+    assert [(k, int(np.sum(names == k))) for k in ["gv", "hks", "shot"]] == [
+        ("gv", 150),
+        ("hks", 101),
+        ("shot", 544),
+    ]
+    assert tuple(arrays["patch_shape"]) == (n * 80, n)
+
+
+def test_cache_round_trip(tmp_path, arrays, shape):
+    path = tmp_path / "s.npz"
+    cache.write_atomic(path, arrays, {"key": "abc"})
+    back = cache.read_sample(path)
+    np.testing.assert_array_equal(back.descriptors, arrays["descriptors"])
+    np.testing.assert_array_equal(back.labels, arrays["labels"])
+    np.testing.assert_array_equal(back.patch.indptr, arrays["patch_indptr"])
+    np.testing.assert_allclose(back.patch.sum(axis=1), 1.0, atol=1e-5)
+    assert back.meta == {"key": "abc"}
+    torch = pytest.importorskip("torch")
+    x, patch, y = back.to_torch()
+    assert x.shape[0] == y.shape[0] and patch.layout == torch.sparse_csr
+
+
+def test_an_interrupted_write_leaves_no_file(tmp_path, arrays, monkeypatch):
+    path = tmp_path / "s.npz"
+
+    def boom(f, **kw):
+        f.write(b"partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", boom)
+    with pytest.raises(KeyboardInterrupt):
+        cache.write_atomic(path, arrays, {})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_key_changes_with_mesh_config_and_range(shape):
+    v, f, _ = shape
+    k = cache.cache_key(v, f, CONFIG, 50.0)
+    assert k == cache.cache_key(v.copy(), f.copy(), CONFIG, 50.0)
+    moved = v.copy()
+    moved[0, 0] += 1e-9
+    assert k != cache.cache_key(moved, f, CONFIG, 50.0)
+    assert k != cache.cache_key(v, f, cache.PrecomputeConfig(n_eigen=31, radius=0.05), 50.0)
+    assert k != cache.cache_key(v, f, CONFIG, 51.0)
+
+
+def test_bad_requests_are_refused(shape):
+    _, _, mesh = shape
+    with pytest.raises(ValueError, match="descriptors"):
+        cache.PrecomputeConfig(descriptors=("gv", "sift"))
+    with pytest.raises(ValueError, match="gv_range"):
+        cache.precompute_shape(mesh, np.arange(mesh.n_vertices), CONFIG)
+    with pytest.raises(ValueError, match="labels"):
+        cache.precompute_shape(mesh, np.arange(3), CONFIG, gv_range=1.0)
