@@ -231,3 +231,26 @@ def folder(
         raise ValueError(f"reference shape {ref!r} is not in {base}")
     n_classes = len(sc.read_mesh_arrays(ref_path)[0])
     return Dataset(base.name, reference=ref, n_classes=n_classes, samples=samples)
+
+
+def synthetic(
+    n_shapes: int = 12, n_test: int = 2, n_vertices: int = 3000, seed: int = 0
+) -> Dataset:
+    """The built-in synthetic dataset (:mod:`shapecorr.synthetic`): articulated figures in
+    near-isometric poses of one template, identity ground truth, the last ``n_test`` held out."""
+    from shapecorr import synthetic as syn
+
+    shapes = syn.synthetic_dataset(n_shapes=n_shapes, n_vertices=n_vertices, seed=seed)
+    samples = [
+        Sample(
+            name=s.name,
+            path=None,
+            split="test" if i >= len(shapes) - n_test else "train",
+            _labels=lambda s=s: s.labels,
+            _arrays=lambda s=s: (s.vertices, s.faces),
+        )
+        for i, s in enumerate(shapes)
+    ]
+    return Dataset(
+        "synthetic", reference=shapes[0].name, n_classes=len(shapes[0].vertices), samples=samples
+    )

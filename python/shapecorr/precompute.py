@@ -1,0 +1,138 @@
+"""``shapecorr precompute``: a dataset on disk → one cache file per shape.
+
+Two passes. If the geometry vector is selected, its eigenvalue range is fitted on the
+training shapes first (their eigenvalues are kept under ``CACHE/spectra/`` so a re-run or
+another shard reads them instead of solving again) and written to ``CACHE/gv_range.json``.
+Then every shape of this shard is validated and precomputed into
+``CACHE/NAME-KEY.npz`` (:mod:`shapecorr.cache`); existing files with the same key are
+skipped, so a killed run resumes where it stopped. A shape that cannot be read or validated
+is reported with its path and error and the others go on; the run then fails.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import shapecorr_rs as sc
+from shapecorr import cache, spectral
+from shapecorr.datasets import Dataset, Sample
+
+
+@dataclass
+class Report:
+    """What a precompute run did: file names written or reused, and failures by sample."""
+
+    written: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    def summary(self) -> str:
+        lines = [
+            f"{len(self.written)} written, {len(self.skipped)} already cached, "
+            f"{len(self.failed)} failed in {self.seconds:.1f} s"
+        ]
+        lines += [f"  FAILED {name}: {why}" for name, why in self.failed.items()]
+        return "\n".join(lines)
+
+
+def _mesh(sample: Sample) -> tuple[sc.Mesh, np.ndarray, np.ndarray]:
+    v, f = sample.arrays()
+    try:
+        return sc.Mesh(v, f), v, f
+    except sc.MeshError as e:
+        raise sc.MeshError(f"{sample.path or sample.name}: {e}", e.issues) from None
+
+
+def _spectrum_evals(sample: Sample, out: Path, config: cache.PrecomputeConfig) -> np.ndarray:
+    mesh, v, f = _mesh(sample)
+    key = cache.cache_key(v, f, config, None)[:24]
+    path = out / "spectra" / f"{sample.name}-{key}.npy"
+    if path.is_file():
+        return np.load(path)
+    evals = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass).evals
+    cache.write_atomic_npy(path, evals)
+    return evals
+
+
+def fit_gv_range(
+    dataset: Dataset, out: Path, config: cache.PrecomputeConfig, log: Callable[[str], None]
+) -> float:
+    """λ_max of the geometry vector from the training shapes, cached in gv_range.json."""
+    train = dataset.split("train")
+    if not train:
+        raise ValueError(f"dataset {dataset.name} has no training shapes to fit the range on")
+    record = out / "gv_range.json"
+    ident = {"dataset": dataset.name, "train": [s.name for s in train], "config": asdict(config)}
+    if record.is_file():
+        saved = json.loads(record.read_text())
+        if saved.get("ident") == ident:
+            return float(saved["lambda_max"])
+    evals = []
+    for i, s in enumerate(train):
+        log(f"[gv range] eigenvalues {i + 1}/{len(train)}: {s.name}")
+        evals.append(spectral.Spectrum(_spectrum_evals(s, out, config), np.empty(0), np.empty(0)))
+    lam = spectral.fit_geometry_vector_range(evals)
+    cache.write_atomic_bytes(record, json.dumps({"ident": ident, "lambda_max": lam}).encode())
+    return lam
+
+
+def precompute_dataset(
+    dataset: Dataset,
+    out: str | Path,
+    config: cache.PrecomputeConfig | None = None,
+    shard: tuple[int, int] = (0, 1),
+    threads: int | None = None,
+    log: Callable[[str], None] = lambda m: print(m, file=sys.stderr),
+) -> Report:
+    """Precompute every sample of shard ``k`` of ``n`` (samples k, k + n, …) into ``out``."""
+    config = config or cache.PrecomputeConfig()
+    out = Path(out)
+    k, n = shard
+    if not (n >= 1 and 0 <= k < n):
+        raise ValueError(f"shard must be K/N with 0 <= K < N, got {k}/{n}")
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    report = Report()
+    gv_range = fit_gv_range(dataset, out, config, log) if "gv" in config.descriptors else None
+    mine = dataset.samples[k::n]
+    for i, sample in enumerate(mine):
+        try:
+            mesh, v, f = _mesh(sample)
+            key = cache.cache_key(v, f, config, gv_range)
+            path = out / f"{sample.name}-{key[:16]}.npz"
+            if path.is_file():
+                report.skipped.append(path.name)
+                continue
+            t = time.perf_counter()
+            arrays = cache.precompute_shape(mesh, sample.labels(), config, gv_range, threads)
+            meta = {
+                "key": key,
+                "name": sample.name,
+                "split": sample.split,
+                "dataset": dataset.name,
+                "reference": dataset.reference,
+                "n_classes": dataset.n_classes,
+                "gv_range": gv_range,
+                "config": asdict(config),
+                "format": cache.FORMAT_VERSION,
+            }
+            cache.write_atomic(path, arrays, meta)
+            report.written.append(path.name)
+            log(f"[{i + 1}/{len(mine)}] {sample.name}: {time.perf_counter() - t:.1f} s")
+        except (OSError, ValueError, RuntimeError) as e:  # MeshError is a ValueError
+            report.failed[sample.name] = f"{type(e).__name__}: {e}"
+            log(f"[{i + 1}/{len(mine)}] {sample.name}: FAILED {e}")
+    report.seconds = time.perf_counter() - start
+    return report

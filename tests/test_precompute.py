@@ -1,0 +1,70 @@
+"""`shapecorr precompute` on folders the tests write: resume, shards, bad files, summary."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import bumpy_ellipsoid
+from shapecorr import cache, cli
+
+
+@pytest.fixture()
+def folder(tmp_path):
+    d = tmp_path / "meshes"
+    d.mkdir()
+    v0, f = bumpy_ellipsoid(3, seed=0)
+    for i in range(4):
+        v = v0 * (1 + 0.05 * i) + 0.01 * np.sin(3 * v0 + i)  # same connectivity, other shapes
+        trimesh.Trimesh(v, f, process=False).export(d / f"shape{i}.ply")
+        np.savetxt(d / f"shape{i}.labels.txt", np.arange(len(v)), fmt="%d")
+    return d
+
+
+def run(folder, out, *extra):
+    return cli.main(["precompute", str(folder), "--out", str(out), "--eigen", "20", *extra])
+
+
+def test_precompute_writes_one_file_per_shape_and_resumes(folder, tmp_path, capsys):
+    out = tmp_path / "cache"
+    assert run(folder, out, "--radius", "0.05") == 0
+    files = sorted(out.glob("*.npz"))
+    assert [f.name.split("-")[0] for f in files] == [f"shape{i}" for i in range(4)]
+    sample = cache.read_sample(files[0])
+    assert sample.descriptors.shape[1] == 795 and sample.meta["n_classes"] == sample.patch.shape[1]
+    assert (out / "gv_range.json").is_file()
+    # A run killed after two shapes: the next run writes only the missing ones.
+    files[2].unlink()
+    mtime = files[0].stat().st_mtime_ns
+    assert run(folder, out, "--radius", "0.05") == 0
+    assert "1 written, 3 already cached, 0 failed" in capsys.readouterr().out
+    assert files[0].stat().st_mtime_ns == mtime
+
+
+def test_shards_split_the_dataset_without_overlap(folder, tmp_path):
+    out = tmp_path / "cache"
+    assert run(folder, out, "--shard", "0/2", "--radius", "0.05") == 0
+    first = {f.name for f in out.glob("*.npz")}
+    assert run(folder, out, "--shard", "1/2", "--radius", "0.05") == 0
+    both = {f.name for f in out.glob("*.npz")}
+    assert len(first) == 2 and len(both) == 4
+
+
+def test_a_bad_mesh_is_reported_and_the_others_are_written(folder, tmp_path, capsys):
+    (folder / "shape9.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\nnan 1 0\n3 0 1 2\n")
+    out = tmp_path / "cache"
+    assert run(folder, out, "--radius", "0.05", "--descriptors", "hks,shot") == 1
+    text = capsys.readouterr().out
+    assert "FAILED shape9" in text and "non_finite" in text and "4 written" in text
+    assert len(list(out.glob("*.npz"))) == 4
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_bad_arguments_stop_with_a_message(folder, tmp_path):
+    with pytest.raises(SystemExit):
+        run(folder, tmp_path / "c", "--shard", "2/2")
+    with pytest.raises(SystemExit, match="descriptors"):
+        run(folder, tmp_path / "c", "--descriptors", "sift")
+    with pytest.raises(SystemExit, match="unknown dataset"):
+        cli.main(["precompute", "nowhere-dataset", "--out", str(tmp_path / "c")])
