@@ -132,6 +132,7 @@ def _atomic(path: Path, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; caches are shared between users
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
