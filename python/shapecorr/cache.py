@@ -70,23 +70,34 @@ def cache_key(vertices: np.ndarray, faces: np.ndarray, config: PrecomputeConfig,
     return h.hexdigest()
 
 
+def spectral_key(vertices: np.ndarray, faces: np.ndarray, config: PrecomputeConfig) -> str:
+    """SHA-256 over the mesh arrays and the eigenproblem's settings only."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    h.update(repr((config.n_eigen, config.mass, FORMAT_VERSION)).encode())
+    return h.hexdigest()
+
+
 def precompute_shape(
     mesh: sc.Mesh,
     labels: np.ndarray,
     config: PrecomputeConfig,
     gv_range: float | None = None,
     threads: int | None = None,
+    spectrum: spectral.Spectrum | None = None,
 ) -> dict[str, np.ndarray]:
     """The arrays of one cached sample (see the module docstring) for a validated mesh.
 
     ``gv_range`` is λ_max of the geometry vector, fitted on the training shapes
     (:func:`shapecorr.spectral.fit_geometry_vector_range`); it is required when ``gv`` is
-    selected.
+    selected. A ``spectrum`` computed earlier (with ``config.n_eigen`` pairs) is reused.
     """
     labels = np.asarray(labels, dtype=np.int64)
     if labels.shape != (mesh.n_vertices,):
         raise ValueError(f"labels must have shape ({mesh.n_vertices},), got {labels.shape}")
-    spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
+    if spectrum is None:
+        spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
     blocks, names = [], []
     for block in config.descriptors:
         if block == "gv":
@@ -144,9 +155,9 @@ def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     _atomic(path, lambda f: np.savez(f, meta=np.array(json.dumps(meta, sort_keys=True)), **arrays))
 
 
-def write_atomic_npy(path: Path, array: np.ndarray) -> None:
-    """Write one array to ``path`` (.npy), atomically."""
-    _atomic(path, lambda f: np.save(f, array, allow_pickle=False))
+def write_atomic_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``path`` (.npz, no meta), atomically."""
+    _atomic(path, lambda f: np.savez(f, **arrays))
 
 
 def write_atomic_bytes(path: Path, data: bytes) -> None:

@@ -1,8 +1,10 @@
 """``shapecorr precompute``: a dataset on disk → one cache file per shape.
 
 Two passes. If the geometry vector is selected, its eigenvalue range is fitted on the
-training shapes first (their eigenvalues are kept under ``CACHE/spectra/`` so a re-run or
-another shard reads them instead of solving again) and written to ``CACHE/gv_range.json``.
+training shapes first and written to ``CACHE/gv_range.json``; their eigenvalues and squared
+eigenvectors (all that HKS, WKS and the geometry vector need; float32, about 8 MB for a FAUST
+shape) are kept under ``CACHE/spectra/``, so the second pass, a re-run or another shard reads
+them instead of solving the eigenproblem again.
 Then every shape of this shard is validated and precomputed into
 ``CACHE/NAME-KEY.npz`` (:mod:`shapecorr.cache`); existing files with the same key are
 skipped, so a killed run resumes where it stopped. A shape that cannot be read or validated
@@ -55,15 +57,24 @@ def _mesh(sample: Sample) -> tuple[sc.Mesh, np.ndarray, np.ndarray]:
         raise sc.MeshError(f"{sample.path or sample.name}: {e}", e.issues) from None
 
 
-def _spectrum_evals(sample: Sample, out: Path, config: cache.PrecomputeConfig) -> np.ndarray:
+def _spectrum_path(sample: Sample, out: Path, v, f, config: cache.PrecomputeConfig) -> Path:
+    return out / "spectra" / f"{sample.name}-{cache.spectral_key(v, f, config)[:24]}.npz"
+
+
+def _spectrum(
+    sample: Sample, out: Path, config: cache.PrecomputeConfig, keep: bool
+) -> spectral.Spectrum:
+    """The sample's eigenvalues and squared eigenvectors: read from ``out/spectra`` when an
+    earlier pass kept them, else solved (and kept if ``keep``)."""
     mesh, v, f = _mesh(sample)
-    key = cache.cache_key(v, f, config, None)[:24]
-    path = out / "spectra" / f"{sample.name}-{key}.npy"
+    path = _spectrum_path(sample, out, v, f, config)
     if path.is_file():
-        return np.load(path)
-    evals = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass).evals
-    cache.write_atomic_npy(path, evals)
-    return evals
+        with np.load(path, allow_pickle=False) as z:
+            return spectral.Spectrum.from_squares(z["evals"], z["phi2"].astype(np.float64))
+    s = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
+    if keep:
+        cache.write_atomic_arrays(path, {"evals": s.evals, "phi2": s.phi2.astype(np.float32)})
+    return s
 
 
 def fit_gv_range(
@@ -82,7 +93,7 @@ def fit_gv_range(
     evals = []
     for i, s in enumerate(train):
         log(f"[gv range] eigenvalues {i + 1}/{len(train)}: {s.name}")
-        evals.append(spectral.Spectrum(_spectrum_evals(s, out, config), np.empty(0), np.empty(0)))
+        evals.append(_spectrum(s, out, config, keep=True))
     lam = spectral.fit_geometry_vector_range(evals)
     cache.write_atomic_bytes(record, json.dumps({"ident": ident, "lambda_max": lam}).encode())
     return lam
@@ -116,7 +127,12 @@ def precompute_dataset(
                 report.skipped.append(path.name)
                 continue
             t = time.perf_counter()
-            arrays = cache.precompute_shape(mesh, sample.labels(), config, gv_range, threads)
+            spectrum = None
+            if _spectrum_path(sample, out, v, f, config).is_file():
+                spectrum = _spectrum(sample, out, config, keep=False)  # from the range pass
+            arrays = cache.precompute_shape(
+                mesh, sample.labels(), config, gv_range, threads, spectrum
+            )
             meta = {
                 "key": key,
                 "name": sample.name,

@@ -36,13 +36,27 @@ class Spectrum:
     """k Laplace–Beltrami eigenpairs.
 
     evals: (k,) float64, ascending, ≥ 0 (the first ≈ 0), in 1 / area units.
-    evecs: (V, k) float64, M-orthonormal: evecs.T @ (mass[:, None] * evecs) = I.
+    evecs: (V, k) float64, M-orthonormal: evecs.T @ (mass[:, None] * evecs) = I; None for a
+        spectrum restored from its squares (:meth:`from_squares`).
     mass: (V,) float64 lumped vertex areas.
+    phi2: (V, k) the squared eigenvectors, which is all that HKS, WKS and the geometry vector
+        use (and what a cache keeps).
     """
 
     evals: np.ndarray
-    evecs: np.ndarray
+    evecs: np.ndarray | None
     mass: np.ndarray
+    phi2: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.phi2 is None:
+            if self.evecs is None:
+                raise ValueError("a Spectrum needs evecs or phi2")
+            object.__setattr__(self, "phi2", self.evecs**2)
+
+    @classmethod
+    def from_squares(cls, evals: np.ndarray, phi2: np.ndarray) -> Spectrum:
+        return cls(evals=np.asarray(evals), evecs=None, mass=np.empty(0), phi2=np.asarray(phi2))
 
 
 def laplace_beltrami(mesh, k: int = 300, *, mass: str = "voronoi", shifts=(-1e-8, -1e-5, -1e-3)):
@@ -86,7 +100,7 @@ def hks(spectrum: Spectrum, n_times: int = 101) -> np.ndarray:
     positive = lam[lam > 1e-12 * max(lam[-1], 1e-300)]
     t = np.geomspace(4 * np.log(10) / lam[-1], 4 * np.log(10) / positive[0], n_times)
     heat = np.exp(-np.outer(lam, t))  # (k, T)
-    sig = (spectrum.evecs**2) @ heat
+    sig = spectrum.phi2 @ heat
     return sig / heat.sum(axis=0, keepdims=True)
 
 
@@ -98,7 +112,7 @@ def wks(spectrum: Spectrum, n_energies: int = 100, variance: float = 6.0) -> np.
     e = np.linspace(log_l[0], log_l[-1], n_energies)
     sigma = variance * (e[1] - e[0]) if n_energies > 1 else 1.0
     filt = np.exp(-((e[None, :] - log_l[:, None]) ** 2) / (2 * sigma**2))  # (k', E)
-    sig = (spectrum.evecs[:, keep] ** 2) @ filt
+    sig = spectrum.phi2[:, keep] @ filt
     return sig / filt.sum(axis=0, keepdims=True)
 
 
@@ -124,6 +138,6 @@ def fit_geometry_vector_range(train_spectra, percentile: float = 99.0) -> float:
 def geometry_vector(spectrum: Spectrum, lambda_max: float, n_basis: int = 150) -> np.ndarray:
     """Geometry vector, (V, n_basis) float64, each row L2-normalised."""
     beta = bspline_basis(spectrum.evals, n_basis, lambda_max)  # (k, B)
-    g = (spectrum.evecs**2) @ beta
+    g = spectrum.phi2 @ beta
     norms = np.linalg.norm(g, axis=1, keepdims=True)
     return g / np.where(norms > 0, norms, 1.0)
