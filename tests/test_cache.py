@@ -58,7 +58,7 @@ def test_an_interrupted_write_leaves_no_file(tmp_path, arrays, monkeypatch):
         f.write(b"partial")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(np, "savez", boom)
+    monkeypatch.setattr(np, "savez_compressed", boom)
     with pytest.raises(KeyboardInterrupt):
         cache.write_atomic(path, arrays, {})
     assert list(tmp_path.iterdir()) == []

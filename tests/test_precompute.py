@@ -68,3 +68,13 @@ def test_bad_arguments_stop_with_a_message(folder, tmp_path):
         run(folder, tmp_path / "c", "--descriptors", "sift")
     with pytest.raises(SystemExit, match="unknown dataset"):
         cli.main(["precompute", "nowhere-dataset", "--out", str(tmp_path / "c")])
+
+
+def test_worker_processes_give_the_same_files_as_one_process(folder, tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert run(folder, one, "--radius", "0.05") == 0
+    assert run(folder, two, "--radius", "0.05", "--jobs", "2") == 0
+    names = sorted(f.name for f in one.glob("*.npz"))
+    assert names == sorted(f.name for f in two.glob("*.npz")) and len(names) == 4
+    a, b = cache.read_sample(one / names[1]), cache.read_sample(two / names[1])
+    np.testing.assert_allclose(a.descriptors, b.descriptors, rtol=1e-5, atol=1e-7)

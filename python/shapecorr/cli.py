@@ -10,12 +10,13 @@ DATASET is ``synthetic`` (the default, generated, no download), ``faust``, ``fau
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from shapecorr import cache, datasets
-from shapecorr.precompute import Report, fit_gv_range, precompute_dataset
+from shapecorr.precompute import Report, fit_gv_range, keep_training_spectra, precompute_dataset
 
 
 def load_dataset(name: str) -> datasets.Dataset:
@@ -42,6 +43,16 @@ def _shard(text: str) -> tuple[int, int]:
     return k, n
 
 
+def _pool(jobs: int) -> ProcessPoolExecutor:
+    # Spawned, not forked: a fork of a process whose Rust thread pool is running deadlocks.
+    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _keep_spectra(args: tuple) -> None:
+    name, out, config, shard = args
+    keep_training_spectra(load_dataset(name), out, config, shard)
+
+
 def _run_shard(args: tuple) -> Report:
     name, out, config, shard, threads = args
     return precompute_dataset(load_dataset(name), out, config, shard, threads)
@@ -63,6 +74,10 @@ def precompute_command(ns: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     k, n = ns.shard
     if "gv" in config.descriptors:  # once, before the workers, which then read it
+        if ns.jobs > 1:
+            work = [(ns.dataset, out, config, (j, ns.jobs)) for j in range(ns.jobs)]
+            with _pool(ns.jobs) as pool:
+                list(pool.map(_keep_spectra, work))
         fit_gv_range(dataset, out, config, lambda m: print(m, file=sys.stderr))
     if ns.jobs <= 1:
         reports = [precompute_dataset(dataset, out, config, (k, n), ns.threads)]
@@ -71,7 +86,7 @@ def precompute_command(ns: argparse.Namespace) -> int:
         work = [
             (ns.dataset, out, config, (k + n * j, n * ns.jobs), ns.threads) for j in range(ns.jobs)
         ]
-        with ProcessPoolExecutor(ns.jobs) as pool:
+        with _pool(ns.jobs) as pool:
             reports = list(pool.map(_run_shard, work))
     total = Report()
     for r in reports:

@@ -77,6 +77,16 @@ def _spectrum(
     return s
 
 
+def keep_training_spectra(
+    dataset: Dataset, out: Path, config: cache.PrecomputeConfig, shard: tuple[int, int] = (0, 1)
+) -> None:
+    """Solve and keep the spectra of shard K/N of the training shapes (for parallel workers
+    before :func:`fit_gv_range`, which then only reads them)."""
+    k, n = shard
+    for s in dataset.split("train")[k::n]:
+        _spectrum(s, Path(out), config, keep=True)
+
+
 def fit_gv_range(
     dataset: Dataset, out: Path, config: cache.PrecomputeConfig, log: Callable[[str], None]
 ) -> float:
@@ -94,7 +104,8 @@ def fit_gv_range(
     for i, s in enumerate(train):
         log(f"[gv range] eigenvalues {i + 1}/{len(train)}: {s.name}")
         evals.append(_spectrum(s, out, config, keep=True))
-    lam = spectral.fit_geometry_vector_range(evals)
+    # Six significant digits: the same range (and so the same cache keys) from any process.
+    lam = float(f"{spectral.fit_geometry_vector_range(evals):.6g}")
     cache.write_atomic_bytes(record, json.dumps({"ident": ident, "lambda_max": lam}).encode())
     return lam
 

@@ -74,12 +74,18 @@ def laplace_beltrami(mesh, k: int = 300, *, mass: str = "voronoi", shifts=(-1e-8
     massm = sp.diags_array(m)
     scale = float(stiffness.diagonal().mean() / m.mean())
     last = None
+    v0 = np.random.default_rng(0).uniform(0.5, 1.5, size=n)
     for shift in shifts:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", sp.SparseEfficiencyWarning)
                 evals, evecs = sla.eigsh(
-                    stiffness.tocsc(), k=k, M=massm.tocsc(), sigma=shift * scale, which="LM"
+                    stiffness.tocsc(),
+                    k=k,
+                    M=massm.tocsc(),
+                    sigma=shift * scale,
+                    which="LM",
+                    v0=v0,  # fixed, so the same mesh gives the same spectrum every run
                 )
             break
         except (sla.ArpackNoConvergence, RuntimeError) as e:  # factorisation or ARPACK failure
