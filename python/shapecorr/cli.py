@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -43,8 +44,15 @@ def _shard(text: str) -> tuple[int, int]:
     return k, n
 
 
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def _pool(jobs: int) -> ProcessPoolExecutor:
-    # Spawned, not forked: a fork of a process whose Rust thread pool is running deadlocks.
+    """Worker processes, spawned (a fork of a process whose Rust thread pool is running
+    deadlocks) with one BLAS thread each unless the user chose otherwise: several processes
+    with spinning multi-threaded BLAS on the same cores run the eigensolver 5× slower."""
+    for name in BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")  # read by the children when they import numpy
     return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
 
 
@@ -73,6 +81,8 @@ def precompute_command(ns: argparse.Namespace) -> int:
     out = Path(ns.out)
     out.mkdir(parents=True, exist_ok=True)
     k, n = ns.shard
+    if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
+        ns.threads = max(1, (os.cpu_count() or 1) // ns.jobs)
     if "gv" in config.descriptors:  # once, before the workers, which then read it
         if ns.jobs > 1:
             work = [(ns.dataset, out, config, (j, ns.jobs)) for j in range(ns.jobs)]
