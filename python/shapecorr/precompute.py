@@ -61,6 +61,14 @@ def _spectrum_path(sample: Sample, out: Path, v, f, config: cache.PrecomputeConf
     return out / "spectra" / f"{sample.name}-{cache.spectral_key(v, f, config)[:24]}.npz"
 
 
+def _kept_spectrum(path: Path) -> spectral.Spectrum | None:
+    """A spectrum an earlier pass kept at ``path``, or None."""
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        return spectral.Spectrum.from_squares(z["evals"], z["phi2"].astype(np.float64))
+
+
 def _spectrum(
     sample: Sample, out: Path, config: cache.PrecomputeConfig, keep: bool
 ) -> spectral.Spectrum:
@@ -68,9 +76,9 @@ def _spectrum(
     earlier pass kept them, else solved (and kept if ``keep``)."""
     mesh, v, f = _mesh(sample)
     path = _spectrum_path(sample, out, v, f, config)
-    if path.is_file():
-        with np.load(path, allow_pickle=False) as z:
-            return spectral.Spectrum.from_squares(z["evals"], z["phi2"].astype(np.float64))
+    kept = _kept_spectrum(path)
+    if kept is not None:
+        return kept
     s = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
     if keep:
         cache.write_atomic_arrays(path, {"evals": s.evals, "phi2": s.phi2.astype(np.float32)})
@@ -138,9 +146,7 @@ def precompute_dataset(
                 report.skipped.append(path.name)
                 continue
             t = time.perf_counter()
-            spectrum = None
-            if _spectrum_path(sample, out, v, f, config).is_file():
-                spectrum = _spectrum(sample, out, config, keep=False)  # from the range pass
+            spectrum = _kept_spectrum(_spectrum_path(sample, out, v, f, config))  # range pass
             arrays = cache.precompute_shape(
                 mesh, sample.labels(), config, gv_range, threads, spectrum
             )
