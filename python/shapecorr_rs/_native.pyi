@@ -58,6 +58,9 @@ class Mesh:
         npt.NDArray[np.float64],
         npt.NDArray[np.float64],
     ]: ...
+    def geodesic_distances(
+        self, sources: list[int] | npt.NDArray[np.int64], threads: int | None = None
+    ) -> npt.NDArray[np.float32]: ...
     def shot(
         self, radius: float, n_bins: int = 16, threads: int | None = None
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]: ...

@@ -166,6 +166,15 @@ class Mesh:
             self._diameters[samples] = self._native.geodesic_diameter(int(samples))
         return self._diameters[samples]
 
+    def geodesic_distances(self, sources=None, threads: int | None = None) -> np.ndarray:
+        """Geodesic distances (mesh units) from each vertex of ``sources`` (default: all) to
+        every vertex, by fast marching over the whole mesh: float32 (len(sources), V),
+        ``inf`` where unreachable. All pairs of a 6890-vertex mesh take 190 MB."""
+        src = np.arange(self.n_vertices) if sources is None else np.asarray(sources)
+        if src.ndim != 1 or not np.issubdtype(src.dtype, np.integer):
+            raise ValueError(f"sources must be a 1-d array of vertex indices, got {src.shape}")
+        return self._native.geodesic_distances(src.astype(np.int64).tolist(), threads)
+
     def absolute_radius(self, radius: float, radius_unit: RadiusUnit = "diameter") -> float:
         """A radius in mesh units from one relative to the geodesic diameter, or as given."""
         if not np.isfinite(radius) or radius <= 0:

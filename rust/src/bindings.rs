@@ -2,7 +2,7 @@
 //! mapping, and nothing else. Every heavy call runs with the GIL released and inside
 //! `catch_unwind`, so a bug surfaces as a Python `RuntimeError`, never as an abort.
 
-use crate::fast_marching::{all_disks, Graph};
+use crate::fast_marching::{all_disks, distance_rows, Graph};
 use crate::mesh::{self, Accept, Issue, Mesh};
 use crate::parallel::run_with_threads;
 use crate::patch::{self, Interpolation, PatchParams};
@@ -340,6 +340,33 @@ impl PyMesh {
             PyArray1::from_vec(py, l.values),
             PyArray1::from_vec(py, l.mass),
         ))
+    }
+
+    /// Geodesic distances (mesh units) from each source vertex to every vertex by fast
+    /// marching over the whole mesh: float32 (len(sources), V), infinity where unreachable.
+    #[pyo3(signature = (sources, threads=None))]
+    fn geodesic_distances<'py>(
+        &self,
+        py: Python<'py>,
+        sources: Vec<i64>,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let n = self.mesh.n_vertices();
+        let sources: Vec<u32> = sources
+            .iter()
+            .map(|&s| {
+                u32::try_from(s)
+                    .ok()
+                    .filter(|&u| (u as usize) < n)
+                    .ok_or_else(|| {
+                        PyValueError::new_err(format!("source {s} is not a vertex index in [0, {n})"))
+                    })
+            })
+            .collect::<PyResult<_>>()?;
+        let rows = heavy(py, threads, || distance_rows(&self.graph, n, &sources))?;
+        Ok(PyArray1::from_vec(py, rows)
+            .reshape([sources.len(), n])?
+            .into_any())
     }
 
     /// SHOT descriptors: (descriptors float32 (V, 32·(n_bins+1)), sparse_support int64).

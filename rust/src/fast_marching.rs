@@ -498,6 +498,25 @@ pub fn distances_from(graph: &Graph, source: u32, scratch: &mut Scratch) -> Vec<
     out
 }
 
+/// Geodesic distances from each of `sources` to every vertex, in parallel: a row-major
+/// (sources.len(), V) matrix in mesh units, infinity where a vertex is unreachable.
+pub fn distance_rows(graph: &Graph, n_vertices: usize, sources: &[u32]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut out = vec![f32::INFINITY; sources.len() * n_vertices];
+    out.par_chunks_mut(n_vertices.max(1))
+        .zip(sources.par_iter())
+        .for_each_init(
+            || Scratch::new(n_vertices),
+            |scratch, (row, &s)| {
+                let disk = march(graph, s, f64::INFINITY, false, scratch);
+                for (v, d) in disk.vertices.iter().zip(&disk.dist) {
+                    row[*v as usize] = *d as f32;
+                }
+            },
+        );
+    out
+}
+
 /// The geodesic disks of every vertex, as CSR rows sorted by vertex index.
 #[derive(Clone, Debug, Default)]
 pub struct Disks {
