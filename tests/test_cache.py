@@ -83,3 +83,18 @@ def test_bad_requests_are_refused(shape):
         cache.precompute_shape(mesh, np.arange(mesh.n_vertices), CONFIG)
     with pytest.raises(ValueError, match="labels"):
         cache.precompute_shape(mesh, np.arange(3), CONFIG, gv_range=1.0)
+
+
+def test_samples_are_scale_invariant(shape, arrays):
+    """A copy scaled by 3 (and moved) gives the same cached descriptors and patch operator:
+    spectra are taken at unit geodesic diameter and every radius is relative to it."""
+    v, f, mesh = shape
+    big = sc.Mesh(3.0 * v + np.array([1.0, -2.0, 0.5]), f)
+    other = cache.precompute_shape(big, np.arange(mesh.n_vertices), CONFIG, gv_range=50.0)
+    np.testing.assert_allclose(other["evals"], arrays["evals"], rtol=1e-6, atol=1e-9)
+    for block in ["gv", "hks", "shot"]:
+        cols = arrays["descriptor_names"] == block
+        a, b = arrays["descriptors"][:, cols], other["descriptors"][:, cols]
+        np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4 * np.abs(a).max(), err_msg=block)
+    np.testing.assert_array_equal(other["patch_indices"], arrays["patch_indices"])
+    np.testing.assert_allclose(other["patch_data"], arrays["patch_data"], atol=1e-5)

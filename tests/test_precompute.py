@@ -36,10 +36,11 @@ def test_precompute_writes_one_file_per_shape_and_resumes(folder, tmp_path, caps
     assert (out / "gv_range.json").is_file()
     # A run killed after two shapes: the next run writes only the missing ones.
     files[2].unlink()
-    mtime = files[0].stat().st_mtime_ns
+    mtime, range_mtime = files[0].stat().st_mtime_ns, (out / "gv_range.json").stat().st_mtime_ns
     assert run(folder, out, "--radius", "0.05") == 0
     assert "1 written, 3 already cached, 0 failed" in capsys.readouterr().out
     assert files[0].stat().st_mtime_ns == mtime
+    assert (out / "gv_range.json").stat().st_mtime_ns == range_mtime  # fitted once, reused
 
 
 def test_shards_split_the_dataset_without_overlap(folder, tmp_path):

@@ -8,8 +8,9 @@ the same folder and renamed into place, so an interrupted run leaves no partial 
 File format (``numpy.savez_compressed``, no pickles):
 ``descriptors`` (V, D) float32; ``descriptor_names`` (D,) str — block name per column;
 ``patch_indptr`` (V·Nρ·Nθ + 1,) int32, ``patch_indices`` int32, ``patch_data`` float32,
-``patch_shape`` (2,) int64; ``labels`` (V,) int64 (−1 unknown); ``evals`` (k,) float64;
-``meta`` () str — the JSON of :class:`PrecomputeConfig` and the key.
+``patch_shape`` (2,) int64; ``labels`` (V,) int64 (−1 unknown); ``evals`` (k,) float64 in
+1 / diameter² (the shape scaled to unit geodesic diameter); ``meta`` () str — the JSON of
+:class:`PrecomputeConfig` and the key.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import scipy.sparse as sp
 import shapecorr_rs as sc
 from shapecorr import spectral
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: spectra normalised to unit geodesic diameter
 DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
 
 
@@ -89,15 +90,19 @@ def precompute_shape(
 ) -> dict[str, np.ndarray]:
     """The arrays of one cached sample (see the module docstring) for a validated mesh.
 
-    ``gv_range`` is λ_max of the geometry vector, fitted on the training shapes
+    Spectral descriptors are computed on the shape scaled to unit geodesic diameter, so
+    eigenvalues (``evals``) are in units of 1 / diameter². ``gv_range`` is λ_max of the
+    geometry vector in those units, fitted on the training shapes
     (:func:`shapecorr.spectral.fit_geometry_vector_range`); it is required when ``gv`` is
-    selected. A ``spectrum`` computed earlier (with ``config.n_eigen`` pairs) is reused.
+    selected. A ``spectrum`` computed earlier (with ``config.n_eigen`` pairs, in the mesh's
+    own units) is reused.
     """
     labels = np.asarray(labels, dtype=np.int64)
     if labels.shape != (mesh.n_vertices,):
         raise ValueError(f"labels must have shape ({mesh.n_vertices},), got {labels.shape}")
     if spectrum is None:
         spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
+    spectrum = spectrum.rescaled(mesh.geodesic_diameter())
     blocks, names = [], []
     for block in config.descriptors:
         if block == "gv":

@@ -10,11 +10,14 @@ DATASET is ``synthetic`` (the default, generated, no download), ``faust``, ``fau
 from __future__ import annotations
 
 import argparse
+import functools
 import multiprocessing
 import os
-import sys
-from concurrent.futures import ProcessPoolExecutor
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
+
+from tqdm import tqdm
 
 from shapecorr import cache, datasets
 from shapecorr.precompute import Report, fit_gv_range, keep_training_spectra, precompute_dataset
@@ -56,14 +59,31 @@ def _pool(jobs: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
 
 
-def _keep_spectra(args: tuple) -> None:
-    name, out, config, shard = args
-    keep_training_spectra(load_dataset(name), out, config, shard)
+@functools.lru_cache(maxsize=4)
+def _worker_dataset(name: str) -> datasets.Dataset:
+    """The dataset, loaded once per worker process (the synthetic one is generated)."""
+    return load_dataset(name)
 
 
-def _run_shard(args: tuple) -> Report:
-    name, out, config, shard, threads = args
-    return precompute_dataset(load_dataset(name), out, config, shard, threads)
+def _keep_spectrum(args: tuple) -> None:
+    name, out, config, index, n_train = args
+    keep_training_spectra(_worker_dataset(name), out, config, (index, n_train))
+
+
+def _precompute_one(args: tuple) -> Report:
+    name, out, config, index, n_samples, threads = args
+    dataset = _worker_dataset(name)
+    return precompute_dataset(dataset, out, config, (index, n_samples), threads, progress=False)
+
+
+def _parallel(jobs: int, fn, tasks: list, desc: str) -> list:
+    """``fn`` over ``tasks`` in ``jobs`` worker processes, one task per shape, with one
+    progress bar."""
+    with _pool(jobs) as pool:
+        futures = [pool.submit(fn, t) for t in tasks]
+        for _ in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="shape"):
+            pass
+        return [f.result() for f in futures]
 
 
 def precompute_command(ns: argparse.Namespace) -> int:
@@ -83,27 +103,27 @@ def precompute_command(ns: argparse.Namespace) -> int:
     k, n = ns.shard
     if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
         ns.threads = max(1, (os.cpu_count() or 1) // ns.jobs)
+    start = time.perf_counter()
     if "gv" in config.descriptors:  # once, before the workers, which then read it
         if ns.jobs > 1:
-            work = [(ns.dataset, out, config, (j, ns.jobs)) for j in range(ns.jobs)]
-            with _pool(ns.jobs) as pool:
-                list(pool.map(_keep_spectra, work))
-        fit_gv_range(dataset, out, config, lambda m: print(m, file=sys.stderr))
+            n_train = len(dataset.split("train"))
+            tasks = [(ns.dataset, out, config, j, n_train) for j in range(n_train)]
+            _parallel(ns.jobs, _keep_spectrum, tasks, "spectra (gv range)")
+        fit_gv_range(dataset, out, config)
     if ns.jobs <= 1:
         reports = [precompute_dataset(dataset, out, config, (k, n), ns.threads)]
     else:
-        # Worker j takes every jobs-th sample of this shard: shard (k + n·j) / (n·jobs).
-        work = [
-            (ns.dataset, out, config, (k + n * j, n * ns.jobs), ns.threads) for j in range(ns.jobs)
+        n_samples = len(dataset.samples)
+        tasks = [
+            (ns.dataset, out, config, i, n_samples, ns.threads) for i in range(k, n_samples, n)
         ]
-        with _pool(ns.jobs) as pool:
-            reports = list(pool.map(_run_shard, work))
+        reports = _parallel(ns.jobs, _precompute_one, tasks, "precompute")
     total = Report()
     for r in reports:
         total.written += r.written
         total.skipped += r.skipped
         total.failed.update(r.failed)
-        total.seconds = max(total.seconds, r.seconds)
+    total.seconds = time.perf_counter() - start
     print(total.summary())
     return 0 if total.ok else 1
 

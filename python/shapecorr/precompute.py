@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 import shapecorr_rs as sc
 from shapecorr import cache, spectral
@@ -95,23 +96,28 @@ def keep_training_spectra(
         _spectrum(s, Path(out), config, keep=True)
 
 
-def fit_gv_range(
-    dataset: Dataset, out: Path, config: cache.PrecomputeConfig, log: Callable[[str], None]
-) -> float:
-    """λ_max of the geometry vector from the training shapes, cached in gv_range.json."""
+def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) -> float:
+    """λ_max of the geometry vector (1 / diameter² units) from the training shapes, each
+    scaled to unit geodesic diameter; cached in gv_range.json."""
     train = dataset.split("train")
     if not train:
         raise ValueError(f"dataset {dataset.name} has no training shapes to fit the range on")
     record = out / "gv_range.json"
-    ident = {"dataset": dataset.name, "train": [s.name for s in train], "config": asdict(config)}
+    ident = {
+        "dataset": dataset.name,
+        "train": [s.name for s in train],
+        "config": asdict(config),
+        "format": cache.FORMAT_VERSION,
+    }
+    ident = json.loads(json.dumps(ident))  # as it reads back (tuples become lists)
     if record.is_file():
         saved = json.loads(record.read_text())
         if saved.get("ident") == ident:
             return float(saved["lambda_max"])
     evals = []
-    for i, s in enumerate(train):
-        log(f"[gv range] eigenvalues {i + 1}/{len(train)}: {s.name}")
-        evals.append(_spectrum(s, out, config, keep=True))
+    for s in tqdm(train, desc="gv range", unit="shape", file=sys.stderr, leave=False):
+        diameter = _mesh(s)[0].geodesic_diameter()
+        evals.append(_spectrum(s, out, config, keep=True).rescaled(diameter))
     # Six significant digits: the same range (and so the same cache keys) from any process.
     lam = float(f"{spectral.fit_geometry_vector_range(evals):.6g}")
     cache.write_atomic_bytes(record, json.dumps({"ident": ident, "lambda_max": lam}).encode())
@@ -124,9 +130,11 @@ def precompute_dataset(
     config: cache.PrecomputeConfig | None = None,
     shard: tuple[int, int] = (0, 1),
     threads: int | None = None,
-    log: Callable[[str], None] = lambda m: print(m, file=sys.stderr),
+    log: Callable[[str], None] = lambda m: tqdm.write(m, file=sys.stderr),
+    progress: bool = True,
 ) -> Report:
-    """Precompute every sample of shard ``k`` of ``n`` (samples k, k + n, …) into ``out``."""
+    """Precompute every sample of shard ``k`` of ``n`` (samples k, k + n, …) into ``out``,
+    with a progress bar on stderr unless ``progress`` is False; failures go to ``log``."""
     config = config or cache.PrecomputeConfig()
     out = Path(out)
     k, n = shard
@@ -135,9 +143,10 @@ def precompute_dataset(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     report = Report()
-    gv_range = fit_gv_range(dataset, out, config, log) if "gv" in config.descriptors else None
+    gv_range = fit_gv_range(dataset, out, config) if "gv" in config.descriptors else None
     mine = dataset.samples[k::n]
-    for i, sample in enumerate(mine):
+    bar = tqdm(mine, desc="precompute", unit="shape", disable=not progress, file=sys.stderr)
+    for i, sample in enumerate(bar):
         try:
             mesh, v, f = _mesh(sample)
             key = cache.cache_key(v, f, config, gv_range)
@@ -163,7 +172,7 @@ def precompute_dataset(
             }
             cache.write_atomic(path, arrays, meta)
             report.written.append(path.name)
-            log(f"[{i + 1}/{len(mine)}] {sample.name}: {time.perf_counter() - t:.1f} s")
+            bar.set_postfix_str(f"{sample.name} {time.perf_counter() - t:.1f} s")
         except (OSError, ValueError, RuntimeError) as e:  # MeshError is a ValueError
             report.failed[sample.name] = f"{type(e).__name__}: {e}"
             log(f"[{i + 1}/{len(mine)}] {sample.name}: FAILED {e}")

@@ -58,6 +58,20 @@ class Spectrum:
     def from_squares(cls, evals: np.ndarray, phi2: np.ndarray) -> Spectrum:
         return cls(evals=np.asarray(evals), evecs=None, mass=np.empty(0), phi2=np.asarray(phi2))
 
+    def rescaled(self, length: float) -> Spectrum:
+        """The spectrum of the mesh scaled by 1 / ``length`` (e.g. its geodesic diameter, for
+        unit diameter): λ → λ·length², φ → φ·length, mass → mass / length², so HKS, WKS and
+        the geometry vector of differently scaled copies of a shape agree."""
+        if not (np.isfinite(length) and length > 0):
+            raise ValueError(f"length must be positive and finite, got {length}")
+        l2 = float(length) ** 2
+        return Spectrum(
+            evals=self.evals * l2,
+            evecs=None if self.evecs is None else self.evecs * length,
+            mass=self.mass / l2,
+            phi2=self.phi2 * l2,
+        )
+
 
 def laplace_beltrami(mesh, k: int = 300, *, mass: str = "voronoi", shifts=(-1e-8, -1e-5, -1e-3)):
     """Smallest ``k`` eigenpairs of a :class:`shapecorr_rs.Mesh` (:class:`Spectrum`).
