@@ -167,6 +167,11 @@ def write_atomic_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
     _atomic(path, lambda f: np.savez(f, **arrays))
 
 
+def write_atomic_npy(path: Path, array: np.ndarray) -> None:
+    """Write one array to ``path`` (.npy), atomically, without an in-memory copy."""
+    _atomic(path, lambda f: np.save(f, array, allow_pickle=False))
+
+
 def write_atomic_bytes(path: Path, data: bytes) -> None:
     _atomic(path, lambda f: f.write(data))
 
