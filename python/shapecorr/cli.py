@@ -20,7 +20,14 @@ from pathlib import Path
 from tqdm import tqdm
 
 from shapecorr import cache, datasets
-from shapecorr.precompute import Report, fit_gv_range, keep_training_spectra, precompute_dataset
+from shapecorr.precompute import (
+    Report,
+    fit_gv_range,
+    keep_training_spectra,
+    precompute_dataset,
+    read_gv_range,
+    write_reference,
+)
 
 
 def load_dataset(name: str) -> datasets.Dataset:
@@ -71,9 +78,11 @@ def _keep_spectrum(args: tuple) -> None:
 
 
 def _precompute_one(args: tuple) -> Report:
-    name, out, config, index, n_samples, threads = args
+    name, out, config, index, n_samples, threads, gv_range = args
     dataset = _worker_dataset(name)
-    return precompute_dataset(dataset, out, config, (index, n_samples), threads, progress=False)
+    return precompute_dataset(
+        dataset, out, config, (index, n_samples), threads, progress=False, gv_range=gv_range
+    )
 
 
 def _parallel(jobs: int, fn, tasks: list, desc: str) -> list:
@@ -98,24 +107,27 @@ def precompute_command(ns: argparse.Namespace) -> int:
     except ValueError as e:
         raise SystemExit(str(e)) from None
     dataset = load_dataset(ns.dataset)
-    out = Path(ns.out)
+    out = Path(ns.out or Path("cache") / Path(ns.dataset).name)
+    gv_range = read_gv_range(ns.gv_range_from) if ns.gv_range_from else None
     out.mkdir(parents=True, exist_ok=True)
     k, n = ns.shard
     if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
         ns.threads = max(1, (os.cpu_count() or 1) // ns.jobs)
     start = time.perf_counter()
-    if "gv" in config.descriptors:  # once, before the workers, which then read it
+    write_reference(dataset, out)
+    if "gv" in config.descriptors and gv_range is None:  # once, before the workers
         if ns.jobs > 1:
             n_train = len(dataset.split("train"))
             tasks = [(ns.dataset, out, config, j, n_train) for j in range(n_train)]
             _parallel(ns.jobs, _keep_spectrum, tasks, "spectra (gv range)")
         fit_gv_range(dataset, out, config)
     if ns.jobs <= 1:
-        reports = [precompute_dataset(dataset, out, config, (k, n), ns.threads)]
+        reports = [precompute_dataset(dataset, out, config, (k, n), ns.threads, gv_range=gv_range)]
     else:
         n_samples = len(dataset.samples)
         tasks = [
-            (ns.dataset, out, config, i, n_samples, ns.threads) for i in range(k, n_samples, n)
+            (ns.dataset, out, config, i, n_samples, ns.threads, gv_range)
+            for i in range(k, n_samples, n)
         ]
         reports = _parallel(ns.jobs, _precompute_one, tasks, "precompute")
     total = Report()
@@ -138,7 +150,13 @@ def main(argv: list[str] | None = None) -> int:
         default="synthetic",
         help="synthetic (default), faust, faust_5k, tosca or a folder",
     )
-    p.add_argument("--out", required=True, help="cache folder")
+    p.add_argument("--out", default=None, help="cache folder (default: cache/DATASET)")
+    p.add_argument(
+        "--gv-range-from",
+        default=None,
+        metavar="CACHE",
+        help="reuse the geometry-vector range fitted for the training cache CACHE",
+    )
     p.add_argument("--descriptors", default="gv,hks,shot", help="comma-separated: gv,hks,wks,shot")
     p.add_argument("--radius", type=float, default=0.01, help="patch radius / geodesic diameter")
     p.add_argument("--eigen", type=int, default=300, help="Laplace–Beltrami eigenpairs")

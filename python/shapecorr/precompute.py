@@ -124,6 +124,40 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
     return lam
 
 
+def write_reference(dataset: Dataset, out: Path) -> None:
+    """``out/reference/mesh.npz`` (vertices, faces) of the shape the labels index, once, so that
+    evaluation needs only the cache. The reference is the dataset's sample of that name, or
+    its ``reference_arrays()`` when the reference lies outside the dataset (FAUST_5k)."""
+    path = Path(out) / "reference" / "mesh.npz"
+    if path.is_file():
+        return
+    arrays = None
+    for s in dataset.samples:
+        if s.name == dataset.reference:
+            arrays = s.arrays()
+            break
+    getter = getattr(dataset, "reference_arrays", None)
+    if arrays is None and getter is not None:
+        arrays = getter()
+    if arrays is None:
+        raise ValueError(f"dataset {dataset.name} has no reference shape {dataset.reference!r}")
+    v, f = arrays
+    if len(v) != dataset.n_classes:
+        raise ValueError(
+            f"reference {dataset.reference} has {len(v)} vertices but labels index "
+            f"{dataset.n_classes}"
+        )
+    cache.write_atomic_arrays(path, {"vertices": np.asarray(v), "faces": np.asarray(f)})
+
+
+def read_gv_range(cache_dir: str | Path) -> float:
+    """The geometry-vector range fitted for another cache (its ``gv_range.json``)."""
+    path = Path(cache_dir) / "gv_range.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: precompute the training set there first")
+    return float(json.loads(path.read_text())["lambda_max"])
+
+
 def precompute_dataset(
     dataset: Dataset,
     out: str | Path,
@@ -132,9 +166,13 @@ def precompute_dataset(
     threads: int | None = None,
     log: Callable[[str], None] = lambda m: tqdm.write(m, file=sys.stderr),
     progress: bool = True,
+    gv_range: float | None = None,
 ) -> Report:
     """Precompute every sample of shard ``k`` of ``n`` (samples k, k + n, …) into ``out``,
-    with a progress bar on stderr unless ``progress`` is False; failures go to ``log``."""
+    with a progress bar on stderr unless ``progress`` is False; failures go to ``log``.
+    ``gv_range`` given (e.g. :func:`read_gv_range` of a training cache) is used instead of
+    fitting one on this dataset's training shapes: test data of another connectivity then
+    gets the geometry vector of the shapes the model was trained on."""
     config = config or cache.PrecomputeConfig()
     out = Path(out)
     k, n = shard
@@ -143,7 +181,9 @@ def precompute_dataset(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     report = Report()
-    gv_range = fit_gv_range(dataset, out, config) if "gv" in config.descriptors else None
+    write_reference(dataset, out)
+    if gv_range is None and "gv" in config.descriptors:
+        gv_range = fit_gv_range(dataset, out, config)
     mine = dataset.samples[k::n]
     bar = tqdm(mine, desc="precompute", unit="shape", disable=not progress, file=sys.stderr)
     for i, sample in enumerate(bar):
