@@ -25,6 +25,15 @@ def test_faust_has_the_standard_split_and_identity_labels():
 
 
 @needs
+def test_faust_5k_reference_is_the_faust_registration_its_labels_index():
+    ds = datasets.faust_5k(ROOT / "FAUST_5k")
+    v, f = ds.reference_arrays()
+    vr, fr = datasets.faust(ROOT / "MPI-FAUST").samples[0].arrays()
+    assert v.shape == (ds.n_classes, 3)
+    np.testing.assert_array_equal(v, vr)
+    np.testing.assert_array_equal(f, fr)
+
+
 def test_faust_5k_labels_land_on_the_same_body_points_as_the_registration():
     reg = datasets.faust(ROOT / "MPI-FAUST").samples[5]
     ds = datasets.faust_5k(ROOT / "FAUST_5k")

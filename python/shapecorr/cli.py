@@ -1,15 +1,20 @@
 """The ``shapecorr`` command: a thin shell over the library.
 
-    shapecorr precompute [DATASET] --out CACHE [--descriptors gv,hks,shot] [--radius 0.01]
-                         [--jobs N] [--shard K/N] [--threads T]
+    shapecorr precompute [DATASET] [--out CACHE] [--descriptors gv,hks,shot] [--radius 0.01]
+                         [--jobs N] [--shard K/N] [--threads T] [--gv-range-from CACHE]
+    shapecorr train [--cache CACHE] [--config NAME|FILE] [--out RUN] [--epochs N] [--resume]
+    shapecorr evaluate --model RUN/model.pt [--cache CACHE] [--split test|train|all]
+    shapecorr match A B --model RUN/model.pt [--out DIR]
 
 DATASET is ``synthetic`` (the default, generated, no download), ``faust``, ``faust_5k``,
-``tosca`` (read from ``$SHAPECORR_DATA`` or ``../shared/data``), or a folder of meshes.
+``tosca``, ``scape`` (read from ``$SHAPECORR_DATA`` or ``../shared/data``), or a folder of
+meshes. Every command defaults to the synthetic dataset and its cache ``cache/synthetic``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import multiprocessing
 import os
@@ -17,6 +22,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from shapecorr import cache, datasets
@@ -34,13 +40,18 @@ def load_dataset(name: str) -> datasets.Dataset:
     """A dataset by name, or a folder of meshes by path."""
     if name == "synthetic":
         return datasets.synthetic()
-    readers = {"faust": datasets.faust, "faust_5k": datasets.faust_5k, "tosca": datasets.tosca}
+    readers = {
+        "faust": datasets.faust,
+        "faust_5k": datasets.faust_5k,
+        "tosca": datasets.tosca,
+        "scape": datasets.scape,
+    }
     if name in readers:
         return readers[name]()
     if Path(name).is_dir():
         return datasets.folder(name)
     raise SystemExit(
-        f"unknown dataset {name!r}: use synthetic, faust, faust_5k, tosca or a folder of meshes"
+        f"unknown dataset {name!r}: use synthetic, faust, faust_5k, tosca, scape or a folder"
     )
 
 
@@ -140,6 +151,79 @@ def precompute_command(ns: argparse.Namespace) -> int:
     return 0 if total.ok else 1
 
 
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def _config_path(name: str) -> Path:
+    """A config file by path, or by name in the source checkout's ``configs/``."""
+    p = Path(name)
+    if p.is_file():
+        return p
+    named = CONFIGS / f"{name}.toml"
+    if named.is_file():
+        return named
+    known = sorted(c.stem for c in CONFIGS.glob("*.toml"))
+    raise SystemExit(f"config {name!r} is neither a file nor one of {known}")
+
+
+def train_command(ns: argparse.Namespace) -> int:
+    from shapecorr import network, train
+
+    path = _config_path(ns.config)
+    net, training = network.load_config(path)
+    overrides = {k: v for k, v in (("epochs", ns.epochs), ("seed", ns.seed), ("lr", ns.lr)) if v}
+    if overrides:
+        training = dataclasses.replace(training, **overrides)
+    cache_dir = Path(ns.cache)
+    if not any(cache_dir.glob("*.npz")):
+        if ns.cache != DEFAULT_CACHE:
+            raise SystemExit(f"no cached samples in {cache_dir}: run `shapecorr precompute` first")
+        print(f"no cache at {cache_dir}: precomputing the built-in synthetic dataset first")
+        code = main(["precompute", "synthetic", "--out", str(cache_dir), "--jobs", "2"])
+        if code:
+            return code
+    run = Path(ns.out or Path("runs") / path.stem)
+    train.train(
+        cache_dir,
+        run,
+        net,
+        training,
+        config_text=path.read_text(),
+        device=ns.device,
+        resume=ns.resume,
+        progress=not ns.quiet,
+    )
+    print(f"model: {run / 'model.pt'}, metrics: {run / 'metrics.csv'}")
+    return 0
+
+
+def evaluate_command(ns: argparse.Namespace) -> int:
+    from shapecorr import evaluate
+
+    out = Path(ns.out or Path(ns.model).parent / f"eval-{Path(ns.cache).name}")
+    split = None if ns.split == "all" else ns.split
+    results = evaluate.evaluate_model(ns.model, ns.cache, out, split=split, device=ns.device)
+    for normaliser, ev in results.items():
+        at = {r: float(np.interp(r, ev.thresholds, ev.pooled_curve)) for r in (0.01, 0.05)}
+        print(
+            f"{normaliser:>9}: accuracy at 0 {100 * ev.pooled_accuracy:.2f} %, within 0.01 "
+            f"{100 * at[0.01]:.2f} %, within 0.05 {100 * at[0.05]:.2f} %, mean error "
+            f"{ev.pooled_mean_error:.4f} ({len(ev.names)} shapes)"
+        )
+    print(f"results in {out}")
+    return 0
+
+
+def match_command(ns: argparse.Namespace) -> int:
+    from shapecorr import evaluate
+
+    evaluate.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device)
+    return 0
+
+
+DEFAULT_CACHE = "cache/synthetic"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="shapecorr", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -164,8 +248,40 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
     p.add_argument("--shard", type=_shard, default=(0, 1), help="K/N: this machine's share")
     p.add_argument("--threads", type=int, default=None, help="threads per worker (Rust)")
+
+    t = commands.add_parser("train", help="train a GC network on a precompute cache")
+    t.add_argument("--cache", default=DEFAULT_CACHE, help=f"cache folder (default {DEFAULT_CACHE})")
+    t.add_argument("--config", default="synthetic", help="config file, or a name in configs/")
+    t.add_argument("--out", default=None, help="run folder (default runs/CONFIG)")
+    t.add_argument("--epochs", type=int, default=None, help="override the config's epochs")
+    t.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    t.add_argument("--lr", type=float, default=None, help="override the config's learning rate")
+    t.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1")
+    t.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    e = commands.add_parser("evaluate", help="score a model by the Princeton protocol")
+    e.add_argument("--model", required=True, help="RUN/model.pt (or last.pt)")
+    e.add_argument("--cache", default=DEFAULT_CACHE, help="cache of the shapes to score")
+    e.add_argument("--split", default="test", choices=["test", "train", "all"])
+    e.add_argument("--out", default=None, help="results folder (default RUN/eval-CACHE)")
+    e.add_argument("--device", default="auto")
+
+    m = commands.add_parser("match", help="correspondence between two meshes with a model")
+    m.add_argument("a", help="mesh file A (PLY, OFF, OBJ)")
+    m.add_argument("b", help="mesh file B")
+    m.add_argument("--model", required=True, help="RUN/model.pt")
+    m.add_argument("--out", default="match", help="output folder (default ./match)")
+    m.add_argument("--device", default="auto")
+
     ns = parser.parse_args(argv)
-    return precompute_command(ns)
+    commands_by_name = {
+        "precompute": precompute_command,
+        "train": train_command,
+        "evaluate": evaluate_command,
+        "match": match_command,
+    }
+    return commands_by_name[ns.command](ns)
 
 
 if __name__ == "__main__":

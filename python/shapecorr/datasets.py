@@ -11,6 +11,9 @@ reference's vertices. Readers:
   trained on the registrations is evaluated on them directly.
 - :func:`tosca` — TOSCA cats, dogs, horses (``meshes/*.off``): identity within a class; across
   classes through the template maps of ``cross_class`` onto the reference ``dog0``.
+- :func:`scape` — SCAPE, either the original ``meshNNN.ply|off`` (one triangulation, identity
+  ground truth) or the remeshed SCAPE_r of Ren et al. 2018 (``shapes/*.off`` with
+  ``corres/*.vts``), told apart by layout; split first 51 train / last 20 test.
 - :func:`folder` — any folder of meshes with optional ``NAME.labels.txt`` files.
 
 Meshes are read only when a sample is loaded; nothing is copied.
@@ -65,6 +68,19 @@ class Dataset:
     reference: str
     n_classes: int
     samples: list[Sample]
+    _reference_arrays: Callable[[], tuple[np.ndarray, np.ndarray]] | None = field(
+        default=None, repr=False, compare=False
+    )
+
+    def reference_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(vertices, faces) of the reference shape: the sample of that name, or the shape
+        the dataset's labels index when it is not one of the samples (FAUST_5k)."""
+        for s in self.samples:
+            if s.name == self.reference:
+                return s.arrays()
+        if self._reference_arrays is None:
+            raise ValueError(f"dataset {self.name} has no reference shape {self.reference!r}")
+        return self._reference_arrays()
 
     def split(self, which: str) -> list[Sample]:
         return [s for s in self.samples if s.split == which]
@@ -140,7 +156,19 @@ def faust_5k(root: str | os.PathLike | None = None, n_train: int = 80) -> Datase
         Sample(p.stem, p, "train" if int(p.stem[-3:]) < n_train else "test", labels_of(p))
         for p in paths
     ]
-    return Dataset("faust_5k", reference="tr_reg_000", n_classes=6890, samples=samples)
+    template = Path(root or data_root() / "FAUST_5k").parent / "MPI-FAUST"
+    template = template / "training" / "registrations" / "tr_reg_000.ply"
+
+    def reference() -> tuple[np.ndarray, np.ndarray]:
+        return sc.read_mesh_arrays(_require(template, "the FAUST template for FAUST_5k labels"))
+
+    return Dataset(
+        "faust_5k",
+        reference="MPI-FAUST/tr_reg_000",  # the registration, not the remeshed sample
+        n_classes=6890,
+        samples=samples,
+        _reference_arrays=reference,
+    )
 
 
 TOSCA_CLASSES = ("cat", "dog", "horse")
@@ -200,6 +228,132 @@ def tosca(
             samples.append(Sample(p.stem, p, split, class_labels(cls)))
     n_classes = len(sc.read_mesh_arrays(meshes / f"{_TOSCA_HUB}.off")[0])
     return Dataset("tosca", reference=_TOSCA_HUB, n_classes=n_classes, samples=samples)
+
+
+SCAPE_TRAIN = 51
+_SCAPE_FULL = 71  # shapes in the standard split (51 train + 20 test)
+_SCAPE_MESH = re.compile(r"mesh(\d+)")
+
+
+def _natural(p: Path) -> tuple[str, int, str]:
+    m = re.fullmatch(r"(.*?)(\d+)", p.stem)
+    return (m.group(1), int(m.group(2)), p.stem) if m else (p.stem, -1, p.stem)
+
+
+def _scape_n_train(n: int, n_train: int | None, base: Path) -> int:
+    if n_train is None:
+        return SCAPE_TRAIN if n >= _SCAPE_FULL else n - (n + 4) // 5  # last fifth, rounded up
+    if not 0 <= n_train <= n:
+        raise ValueError(f"n_train must be in [0, {n}] for the {n} shapes in {base}, got {n_train}")
+    return n_train
+
+
+def scape(root: str | os.PathLike | None = None, n_train: int | None = None) -> Dataset:
+    """SCAPE (Anguelov et al. 2005), labelled by vertex of its first shape (the reference).
+
+    Two layouts, told apart by what ``root`` holds:
+
+    - original: ``meshNNN.ply`` or ``.off`` (in ``root`` or ``root/meshes``; ``.ply`` wins
+      where both exist), one triangulation, vertex k ↔ vertex k;
+    - remeshed SCAPE_r (Ren et al. 2018): ``shapes/*.off`` with ``corres/NAME.vts`` (1-based
+      vertex indices, line k of every file names corresponding vertices): vertex A.vts[k] gets
+      the label ref.vts[k], every other vertex −1 (where a vertex is named twice, the later
+      line wins).
+
+    Shapes sort by number; the first ``n_train`` are "train", the rest "test". The default is
+    the standard 51 (of 71: the last 20 test) and, with fewer than 71 shapes, all but the last
+    fifth (rounded up).
+    """
+    base = _require(Path(root or data_root() / "SCAPE"), "SCAPE")
+    if (base / "shapes").is_dir() or (base / "corres").is_dir():
+        return _scape_remeshed(base, n_train)
+    for where in (base, base / "meshes"):
+        if not where.is_dir():
+            continue
+        by_stem: dict[str, Path] = {}
+        for p in where.iterdir():
+            if p.suffix.lower() in (".ply", ".off") and _SCAPE_MESH.fullmatch(p.stem):
+                if p.stem not in by_stem or p.suffix.lower() == ".ply":
+                    by_stem[p.stem] = p
+        if by_stem:
+            return _scape_original(where, sorted(by_stem.values(), key=_natural), n_train)
+    raise ValueError(
+        f"{base} is not a SCAPE folder: expected meshNNN.ply|off files (in it or in meshes/) "
+        f"for the original SCAPE, or shapes/*.off with corres/*.vts for SCAPE_r"
+    )
+
+
+def _scape_original(base: Path, paths: list[Path], n_train: int | None) -> Dataset:
+    n_classes = len(sc.read_mesh_arrays(paths[0])[0])
+
+    def labels_of(p: Path) -> Callable[[], np.ndarray]:
+        def load() -> np.ndarray:
+            n = len(sc.read_mesh_arrays(p)[0])
+            if n != n_classes:
+                raise ValueError(
+                    f"{p} has {n} vertices, the reference {paths[0].name} {n_classes}: the "
+                    f"original SCAPE shares one triangulation (a remeshed set needs the "
+                    f"shapes/ + corres/ layout)"
+                )
+            return np.arange(n)
+
+        return load
+
+    k = _scape_n_train(len(paths), n_train, base)
+    samples = [
+        Sample(p.stem, p, "train" if i < k else "test", labels_of(p)) for i, p in enumerate(paths)
+    ]
+    return Dataset("scape", reference=paths[0].stem, n_classes=n_classes, samples=samples)
+
+
+def _scape_remeshed(base: Path, n_train: int | None) -> Dataset:
+    shapes = _require(base / "shapes", "SCAPE_r shapes folder")
+    corres = _require(base / "corres", "SCAPE_r correspondences folder")
+    paths = sorted((p for p in shapes.iterdir() if p.suffix.lower() == ".off"), key=_natural)
+    if not paths:
+        raise FileNotFoundError(f"no .off files in {shapes}")
+    for p in paths:
+        _require(corres / f"{p.stem}.vts", f"correspondence file of {p.name}")
+    ref = paths[0]
+    n_classes = len(sc.read_mesh_arrays(ref)[0])
+    cache: dict[str, np.ndarray] = {}
+
+    def vts(p: Path, n_vertices: int) -> np.ndarray:
+        file = corres / f"{p.stem}.vts"
+        rows = _read_indices(file) - 1
+        bad = np.flatnonzero((rows < 0) | (rows >= n_vertices))
+        if len(bad):
+            raise ValueError(
+                f"{file}: line {bad[0] + 1} names vertex {rows[bad[0]] + 1}, outside "
+                f"1..{n_vertices} of {p.name}"
+            )
+        return rows
+
+    def labels_of(p: Path) -> Callable[[], np.ndarray]:
+        def load() -> np.ndarray:
+            if "ref" not in cache:
+                cache["ref"] = vts(ref, n_classes)
+            target = cache["ref"]
+            n_vertices = len(sc.read_mesh_arrays(p)[0])
+            rows = vts(p, n_vertices)
+            if len(rows) != len(target):
+                raise ValueError(
+                    f"{corres / (p.stem + '.vts')} has {len(rows)} lines, the reference's "
+                    f"{ref.stem}.vts {len(target)}: line k of every file must name the same point"
+                )
+            # numpy leaves the winner of repeated indices unspecified: keep each last line
+            last = len(rows) - 1 - np.unique(rows[::-1], return_index=True)[1]
+            out = np.full(n_vertices, -1, dtype=np.int64)
+            out[rows[last]] = target[last]
+            return out
+
+        return load
+
+    k = _scape_n_train(len(paths), n_train, base)
+    samples = [
+        Sample(p.stem, p, "train" if i < k else "test", labels_of(p)) for i, p in enumerate(paths)
+    ]
+    return Dataset("scape_r", reference=ref.stem, n_classes=n_classes, samples=samples)
 
 
 def folder(

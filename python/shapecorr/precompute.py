@@ -126,21 +126,11 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
 
 def write_reference(dataset: Dataset, out: Path) -> None:
     """``out/reference/mesh.npz`` (vertices, faces) of the shape the labels index, once, so that
-    evaluation needs only the cache. The reference is the dataset's sample of that name, or
-    its ``reference_arrays()`` when the reference lies outside the dataset (FAUST_5k)."""
+    evaluation needs only the cache (:meth:`Dataset.reference_arrays`)."""
     path = Path(out) / "reference" / "mesh.npz"
     if path.is_file():
         return
-    arrays = None
-    for s in dataset.samples:
-        if s.name == dataset.reference:
-            arrays = s.arrays()
-            break
-    getter = getattr(dataset, "reference_arrays", None)
-    if arrays is None and getter is not None:
-        arrays = getter()
-    if arrays is None:
-        raise ValueError(f"dataset {dataset.name} has no reference shape {dataset.reference!r}")
+    arrays = dataset.reference_arrays()
     v, f = arrays
     if len(v) != dataset.n_classes:
         raise ValueError(
