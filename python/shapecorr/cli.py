@@ -192,6 +192,7 @@ def train_command(ns: argparse.Namespace) -> int:
         device=ns.device,
         resume=ns.resume,
         progress=not ns.quiet,
+        operator_memory=ns.operator_memory * 1e9,
     )
     print(f"model: {run / 'model.pt'}, metrics: {run / 'metrics.csv'}")
     return 0
@@ -217,7 +218,7 @@ def evaluate_command(ns: argparse.Namespace) -> int:
 def match_command(ns: argparse.Namespace) -> int:
     from shapecorr import evaluate
 
-    evaluate.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device)
+    evaluate.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device, up=ns.up)
     return 0
 
 
@@ -259,6 +260,13 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1")
     t.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument(
+        "--operator-memory",
+        type=float,
+        default=8.0,
+        metavar="GB",
+        help="memory for the spectral patch operators kept between steps (default 8 GB)",
+    )
 
     e = commands.add_parser("evaluate", help="score a model by the Princeton protocol")
     e.add_argument("--model", required=True, help="RUN/model.pt (or last.pt)")
@@ -272,6 +280,9 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("b", help="mesh file B")
     m.add_argument("--model", required=True, help="RUN/model.pt")
     m.add_argument("--out", default="match", help="output folder (default ./match)")
+    m.add_argument(
+        "--up", default="auto", choices=["auto", "x", "y", "z"], help="vertical axis of the PNG"
+    )
     m.add_argument("--device", default="auto")
 
     ns = parser.parse_args(argv)

@@ -25,6 +25,7 @@ import scipy
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 from scipy.interpolate import BSpline
+from threadpoolctl import threadpool_limits
 
 
 class SpectrumError(RuntimeError):
@@ -73,12 +74,30 @@ class Spectrum:
         )
 
 
-def laplace_beltrami(mesh, k: int = 300, *, mass: str = "voronoi", shifts=(-1e-8, -1e-5, -1e-3)):
+def laplace_beltrami(
+    mesh,
+    k: int = 300,
+    *,
+    mass: str = "voronoi",
+    shifts=(-1e-8, -1e-5, -1e-3),
+    blas_threads: int | None = 1,
+):
     """Smallest ``k`` eigenpairs of a :class:`shapecorr_rs.Mesh` (:class:`Spectrum`).
 
     Shift-invert around each of ``shifts`` (relative to the mean stiffness diagonal) in turn
     until ARPACK converges; raises :class:`SpectrumError` naming the mesh size otherwise.
+    BLAS runs on ``blas_threads`` threads (None: the library's default) while ARPACK works:
+    its small dense products gain little from threads, and spinning BLAS threads on busy
+    cores made it 5× slower (a 3000-vertex mesh, k = 300: 1.0 s on one thread, 5.1 s on two
+    while another process used a core).
     """
+    if blas_threads is None:
+        return _laplace_beltrami(mesh, k, mass, shifts)
+    with threadpool_limits(blas_threads, user_api="blas"):
+        return _laplace_beltrami(mesh, k, mass, shifts)
+
+
+def _laplace_beltrami(mesh, k: int, mass: str, shifts) -> Spectrum:
     stiffness, m = mesh.laplacian(mass)
     n = stiffness.shape[0]
     if not 1 <= k < n - 1:

@@ -1,0 +1,201 @@
+"""``shapecorr evaluate`` and ``shapecorr match``: a trained model applied to cached shapes
+or to a user's pair of meshes, scored by the Princeton protocol.
+
+Evaluation predicts, for every vertex of each shape of a split, the arg-max reference
+vertex, and scores it against the cached labels with geodesic distances on the reference
+shape (``CACHE/reference/mesh.npz``, all pairs by fast marching, cached under
+``CACHE/geodesics``): accuracy at zero error, mean error and the curve of the fraction of
+correspondences within r for r in [0, 0.25], normalised both by √area and by the geodesic
+diameter of the reference. Results: ``evaluation.json``, ``curve_<normaliser>.csv`` and
+``curve_<normaliser>.png`` in the output folder.
+
+Matching A to B: both meshes are precomputed with the settings the model was trained on
+(same descriptors, radius and geometry-vector range), both are mapped to the reference by
+the network, and each reference vertex is sent to the vertex of B most likely to be it;
+vertex a of A then goes where its predicted reference vertex goes.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import shapecorr_rs as sc
+from shapecorr import cache, metrics, render
+from shapecorr.layers import TorchPatchOperator
+from shapecorr.train import TrainedModel, cache_files
+
+NORMALISERS = ("sqrt_area", "diameter")
+
+
+def reference_mesh(cache_dir: str | os.PathLike) -> sc.Mesh:
+    """The reference shape a cache's labels index, from ``CACHE/reference/mesh.npz``."""
+    path = Path(cache_dir) / "reference" / "mesh.npz"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} is missing: re-run `shapecorr precompute` into {cache_dir} to write it"
+        )
+    with np.load(path, allow_pickle=False) as z:
+        return sc.Mesh(z["vertices"], z["faces"])
+
+
+def predict_cache(
+    model: TrainedModel, cache_dir: str | os.PathLike, split: str | None = "test"
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """name → (predicted reference vertex (V,) int64, labels (V,) int64) for the cached
+    shapes of ``split`` (all shapes if None)."""
+    out = {}
+    for path in cache_files(cache_dir):
+        s = cache.read_sample(path)
+        if split is not None and s.meta.get("split") != split:
+            continue
+        if int(s.meta.get("n_classes", -1)) != model.n_classes:
+            raise ValueError(
+                f"{path.name} has labels over {s.meta.get('n_classes')} reference vertices, "
+                f"the model predicts {model.n_classes}"
+            )
+        logp = model.log_probs(s.descriptors, s.descriptor_names, TorchPatchOperator.from_sample(s))
+        out[s.meta.get("name", path.stem)] = (logp.argmax(dim=1).cpu().numpy(), s.labels)
+    if not out:
+        raise ValueError(f"no {split} shapes in {cache_dir}")
+    return out
+
+
+def _curve_csv(ev: metrics.Evaluation) -> bytes:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["threshold", "pooled", *ev.names])
+    for i, t in enumerate(ev.thresholds):
+        per_shape = (f"{c:.6g}" for c in ev.curves[:, i])
+        w.writerow([f"{t:.6g}", f"{ev.pooled_curve[i]:.6g}", *per_shape])
+    return buf.getvalue().encode()
+
+
+def evaluate_model(
+    model_path: str | os.PathLike,
+    cache_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    split: str | None = "test",
+    label: str | None = None,
+    device: str | None = None,
+    threads: int | None = None,
+) -> dict[str, metrics.Evaluation]:
+    """Score the model at ``model_path`` on the ``split`` shapes of ``cache_dir``; write the
+    results to ``out_dir`` and return normaliser → :class:`metrics.Evaluation`."""
+    model = TrainedModel.load(model_path, device)
+    predictions = predict_cache(model, cache_dir, split)
+    ref = reference_mesh(cache_dir)
+    geodesics = metrics.ReferenceGeodesics.from_mesh(
+        ref, Path(cache_dir) / "geodesics", threads=threads
+    )
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    name = label or Path(model_path).parent.name
+    results = {}
+    summary = {"model": str(model_path), "cache": str(cache_dir), "split": split}
+    for normaliser in NORMALISERS:
+        ev = metrics.evaluate(predictions, geodesics, normaliser)
+        results[normaliser] = ev
+        summary[normaliser] = ev.to_dict()
+        cache.write_atomic_bytes(out / f"curve_{normaliser}.csv", _curve_csv(ev))
+        metrics.plot_curves({name: ev}, out / f"curve_{normaliser}.png", title=f"{name}, {split}")
+    import json
+
+    cache.write_atomic_bytes(out / "evaluation.json", json.dumps(summary, indent=1).encode())
+    return results
+
+
+@dataclass(frozen=True)
+class Match:
+    """A correspondence from mesh A to mesh B: a_to_b (V_A,) int64 vertex of B per vertex of
+    A; a_to_ref and b_to_ref (V,) int64 the predicted reference vertices."""
+
+    a_to_b: np.ndarray
+    a_to_ref: np.ndarray
+    b_to_ref: np.ndarray
+
+
+def _shape_input(mesh: sc.Mesh, model: TrainedModel, threads: int | None):
+    meta = model.cache_meta
+    config = cache.PrecomputeConfig(**_config_fields(meta["precompute"]))
+    arrays = cache.precompute_shape(
+        mesh, np.full(mesh.n_vertices, -1), config, meta.get("gv_range"), threads
+    )
+    shape = tuple(int(x) for x in arrays["patch_shape"])
+    import scipy.sparse as sp
+
+    patch = sp.csr_array(
+        (arrays["patch_data"], arrays["patch_indices"], arrays["patch_indptr"]), shape=shape
+    )
+    op = TorchPatchOperator.from_scipy(patch, config.n_rho, config.n_theta)
+    return arrays["descriptors"], arrays["descriptor_names"], op
+
+
+def _config_fields(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+def match_meshes(
+    mesh_a: sc.Mesh, mesh_b: sc.Mesh, model: TrainedModel, threads: int | None = None
+) -> Match:
+    """Map every vertex of A to a vertex of B through the model's reference shape."""
+    logp = []
+    for mesh in (mesh_a, mesh_b):
+        desc, names, op = _shape_input(mesh, model, threads)
+        logp.append(model.log_probs(desc, names, op))
+    a_ref = logp[0].argmax(dim=1)
+    ref_to_b = logp[1].argmax(dim=0)  # for each reference vertex, the likeliest vertex of B
+    return Match(
+        a_to_b=ref_to_b[a_ref].cpu().numpy().astype(np.int64),
+        a_to_ref=a_ref.cpu().numpy().astype(np.int64),
+        b_to_ref=logp[1].argmax(dim=1).cpu().numpy().astype(np.int64),
+    )
+
+
+def match_files(
+    path_a: str | os.PathLike,
+    path_b: str | os.PathLike,
+    model_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    device: str | None = None,
+    threads: int | None = None,
+    up: str = "auto",
+) -> Match:
+    """``shapecorr match``: read A and B, match them, and write to ``out_dir``:
+    ``A_to_B.txt`` (one 0-based vertex index of B per line, in A's vertex order),
+    ``A.ply`` and ``B.ply`` coloured so that corresponding points share a colour, and
+    ``A_to_B.png``, both shapes rendered side by side with the mesh axis ``up`` vertical
+    (``auto``: the axis along which B is tallest, right for standing people)."""
+    a, b = sc.load_mesh(path_a), sc.load_mesh(path_b)
+    model = TrainedModel.load(model_path, device)
+    with torch.inference_mode():
+        m = match_meshes(a, b, model, threads)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    name_a, name_b = Path(path_a).stem, Path(path_b).stem
+    text = "".join(f"{i}\n" for i in m.a_to_b)
+    cache.write_atomic_bytes(out / f"{name_a}_to_{name_b}.txt", text.encode())
+    colors_b = render.correspondence_colors(b.vertices)
+    colors_a = render.transfer_colors(m.a_to_b, colors_b)
+    render.write_colored_ply(out / f"{name_a}.ply", a.vertices, a.faces, colors_a)
+    render.write_colored_ply(out / f"{name_b}.ply", b.vertices, b.faces, colors_b)
+    if up == "auto":
+        up = "xyz"[int(np.argmax(np.ptp(b.vertices, axis=0)))]
+    render.render_pair_png(
+        out / f"{name_a}_to_{name_b}.png",
+        (a.vertices, a.faces, colors_a),
+        (b.vertices, b.faces, colors_b),
+        title=f"{name_a} → {name_b}: same colour = corresponding points",
+        up=up,
+    )
+    print(f"wrote {out}/{name_a}_to_{name_b}.{{txt,png}} and the coloured PLYs", file=sys.stderr)
+    return m

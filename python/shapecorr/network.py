@@ -1,0 +1,414 @@
+"""Network architectures for dense correspondence as per-vertex classification, and the
+experiment configs that choose them.
+
+Correspondence is learned as classification (thesis §3.2, eq. 3.2): a shape's vertex is
+labelled with the index of its corresponding vertex on the reference shape, and the network
+maps per-vertex descriptors (V, D) and the shape's patch operator to logits (V, n_classes);
+the trainer applies the softmax cross-entropy. Two architectures:
+
+- ``"gc_concat"``, the thesis's model (Fig. 3.2): input → combined GC layers (dropout → GC →
+  angular max-pooling → batch norm, :class:`shapecorr.layers.CombinedGC`) → concatenation of
+  the input and every GC layer's output → linear → n_classes. Its ablations (Tables 4.2, 4.3)
+  are config fields: fewer GC layers, no concatenation, an input linear layer, adjusted linear
+  layers, fewer descriptor blocks.
+- ``"gcnn3"``, Masci et al. 2015's FAUST network: LIN16 → GC32 → AMP → GC64 → AMP → GC128 →
+  AMP → LIN256 → LIN n_classes, ReLU after every layer but the last.
+
+The thesis gives no layer widths; ``gc_widths = (32, 64, 128)`` is our choice, following
+GCNN3. One TOML file per experiment holds a ``[network]`` and a ``[train]`` table
+(:func:`load_config`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+from shapecorr.layers import ALGORITHMS, CombinedGC, TorchPatchOperator
+
+__all__ = [
+    "ARCHITECTURES",
+    "ConcatLinear",
+    "CorrespondenceNet",
+    "NetworkConfig",
+    "TrainConfig",
+    "build_model",
+    "load_config",
+    "select_descriptors",
+]
+
+ARCHITECTURES = ("gc_concat", "gcnn3")
+DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
+
+# Field values that "architecture" implies when a dict or TOML file leaves them out.
+PRESETS: dict[str, dict] = {
+    "gc_concat": {},
+    "gcnn3": {
+        "descriptors": ("gv",),  # Masci et al. fed 150-d geometry vectors
+        "input_linear": 16,
+        "concat": False,
+        "batch_norm": False,
+        "classifier_hidden": 256,
+    },
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# Configs
+# ---------------------------------------------------------------------------------------------
+
+
+def _check_value(owner: str, name: str, kind: str, value):
+    """``value`` converted to the field's kind, or a TypeError naming the field."""
+
+    def fail(expected: str):
+        raise TypeError(f"{owner}.{name} must be {expected}, got {value!r}")
+
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail("an integer")
+        return value
+    if kind == "opt_int":
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail("an integer, or left out for none")
+        return value
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            fail("a number")
+        return float(value)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            fail("true or false")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            fail("a string")
+        return value
+    if kind in ("str_tuple", "int_tuple"):
+        if isinstance(value, str) or not isinstance(value, list | tuple):
+            fail("a list")
+        item = str if kind == "str_tuple" else int
+        if any(isinstance(v, bool) or not isinstance(v, item) for v in value):
+            fail(f"a list of {'strings' if item is str else 'integers'}")
+        return tuple(value)
+    raise AssertionError(kind)
+
+
+def _from_dict(cls, data: dict, defaults: dict | None = None):
+    """An instance of the config dataclass ``cls`` from a plain dict (a TOML table), with a
+    clear error on unknown or mistyped fields."""
+    if not isinstance(data, dict):
+        raise TypeError(f"{cls.__name__} needs a table of fields, got {data!r}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(
+            f"unknown {cls.__name__} field(s) {', '.join(unknown)}; known: {', '.join(names)}"
+        )
+    values = dict(defaults or {})
+    values.update(data)
+    return cls(**{k: _check_value(cls.__name__, k, cls._KINDS[k], v) for k, v in values.items()})
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The network of one experiment.
+
+    architecture: ``"gc_concat"`` (the thesis) or ``"gcnn3"`` (Masci et al. 2015).
+    descriptors: the descriptor blocks fed, in order, among gv / hks / wks / shot, selected
+        from the cached descriptors by name (:func:`select_descriptors`).
+    gc_widths: output channels of each GC layer; its length is the number of GC layers
+        (thesis: 3, ablations 1 and 2). (32, 64, 128) is our choice, following GCNN3.
+    dropout: drop probability σ before each GC layer (0.5, thesis §2.2.3).
+    concat: concatenate the input and every GC output before the classifier (thesis §3.2).
+    input_linear: width of a linear layer (+ ReLU) between the input and the first GC layer, or
+        None. The concatenation still takes the raw input.
+    adjusted_linear: width of a linear layer (+ ReLU) between each GC output and the
+        concatenation, or None.
+    classifier_hidden: width of a hidden linear layer (+ ReLU) before the last one (GCNN3's
+        LIN256), or None.
+    batch_norm: batch normalisation over the vertices after each angular max-pooling (the
+        thesis's combined GC layer); GCNN3 has none.
+    gc_relu: ReLU after each GC layer (Masci et al. apply one; the thesis's Fig. 3.3 shows none,
+        angular max-pooling being nonlinear already).
+    n_rho, n_theta: rings and rays of the patch operator (5, 16).
+    gc_algorithm: how GC layers are evaluated (:class:`shapecorr.layers.GeodesicConv`).
+    """
+
+    architecture: str = "gc_concat"
+    descriptors: tuple[str, ...] = ("gv", "hks", "shot")
+    gc_widths: tuple[int, ...] = (32, 64, 128)
+    dropout: float = 0.5
+    concat: bool = True
+    input_linear: int | None = None
+    adjusted_linear: int | None = None
+    classifier_hidden: int | None = None
+    batch_norm: bool = True
+    gc_relu: bool = True
+    n_rho: int = 5
+    n_theta: int = 16
+    gc_algorithm: str = "spectral"
+
+    _KINDS = {
+        "architecture": "str",
+        "descriptors": "str_tuple",
+        "gc_widths": "int_tuple",
+        "dropout": "float",
+        "concat": "bool",
+        "input_linear": "opt_int",
+        "adjusted_linear": "opt_int",
+        "classifier_hidden": "opt_int",
+        "batch_norm": "bool",
+        "gc_relu": "bool",
+        "n_rho": "int",
+        "n_theta": "int",
+        "gc_algorithm": "str",
+    }
+
+    def __post_init__(self):
+        def fail(msg: str):
+            raise ValueError(f"NetworkConfig: {msg}")
+
+        # Lists (from JSON, say) become tuples, so that configs compare and hash by value.
+        for name in ("descriptors", "gc_widths"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+
+        if self.architecture not in ARCHITECTURES:
+            fail(f"architecture must be one of {ARCHITECTURES}, got {self.architecture!r}")
+        if not self.descriptors:
+            fail("descriptors must name at least one block")
+        bad = [b for b in self.descriptors if b not in DESCRIPTOR_BLOCKS]
+        if bad:
+            fail(f"unknown descriptor block(s) {bad}; known: {DESCRIPTOR_BLOCKS}")
+        if len(set(self.descriptors)) != len(self.descriptors):
+            fail(f"descriptors lists a block twice: {self.descriptors}")
+        if not self.gc_widths or any(w < 1 for w in self.gc_widths):
+            fail(f"gc_widths must be one or more positive widths, got {self.gc_widths}")
+        if not 0.0 <= self.dropout < 1.0:
+            fail(f"dropout must be in [0, 1), got {self.dropout}")
+        for name in ("input_linear", "adjusted_linear", "classifier_hidden"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                fail(f"{name} must be a positive width or left out, got {value}")
+        if self.n_rho < 1 or self.n_theta < 1:
+            fail(f"n_rho and n_theta must be positive, got {self.n_rho}, {self.n_theta}")
+        if self.gc_algorithm not in ALGORITHMS:
+            fail(f"gc_algorithm must be one of {ALGORITHMS}, got {self.gc_algorithm!r}")
+        if self.architecture == "gcnn3" and (self.concat or self.adjusted_linear is not None):
+            fail(
+                "gcnn3 has no concatenation and no adjusted linear layers (set concat = false, "
+                "leave adjusted_linear out); NetworkConfig.from_dict({'architecture': 'gcnn3'}) "
+                "fills in its defaults"
+            )
+
+    @classmethod
+    def from_dict(cls, data: dict) -> NetworkConfig:
+        """From a plain dict (the ``[network]`` table); fields left out take the defaults of
+        its architecture (``PRESETS``), then the dataclass defaults."""
+        architecture = data.get("architecture", "gc_concat")
+        if architecture not in PRESETS:
+            raise ValueError(
+                f"NetworkConfig: architecture must be one of {ARCHITECTURES}, got {architecture!r}"
+            )
+        return _from_dict(cls, data, PRESETS[architecture])
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How one experiment trains: Adam with learning rate ``lr`` (10⁻³, thesis §3.3) and
+    ``weight_decay``, for ``epochs`` passes over the training shapes (thesis: 100), seeded by
+    ``seed``."""
+
+    lr: float = 1e-3
+    epochs: int = 100
+    seed: int = 0
+    weight_decay: float = 0.0
+
+    _KINDS = {"lr": "float", "epochs": "int", "seed": "int", "weight_decay": "float"}
+
+    def __post_init__(self):
+        if not self.lr > 0:
+            raise ValueError(f"TrainConfig: lr must be positive, got {self.lr}")
+        if self.epochs < 1:
+            raise ValueError(f"TrainConfig: epochs must be at least 1, got {self.epochs}")
+        if self.weight_decay < 0:
+            raise ValueError(f"TrainConfig: weight_decay must be ≥ 0, got {self.weight_decay}")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TrainConfig:
+        """From a plain dict (the ``[train]`` table); fields left out take the defaults."""
+        return _from_dict(cls, data)
+
+
+def load_config(path: str | Path) -> tuple[NetworkConfig, TrainConfig]:
+    """Read one experiment's TOML file: tables ``[network]`` (:class:`NetworkConfig`) and
+    ``[train]`` (:class:`TrainConfig`); a missing table takes the defaults."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: {e}") from e
+    unknown = sorted(set(doc) - {"network", "train"})
+    if unknown:
+        raise ValueError(f"{path}: unknown table(s) {unknown}; expected [network] and [train]")
+    try:
+        return (
+            NetworkConfig.from_dict(doc.get("network", {})),
+            TrainConfig.from_dict(doc.get("train", {})),
+        )
+    except (TypeError, ValueError) as e:
+        raise type(e)(f"{path}: {e}") from e
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs
+# ---------------------------------------------------------------------------------------------
+
+
+def select_descriptors(descriptors, descriptor_names, blocks):
+    """The columns of ``descriptors`` (V, D) whose block name in ``descriptor_names`` (D,) is
+    one of ``blocks``, in the order of ``blocks``: (V, D') of the same type (numpy array or
+    torch tensor). Raises a ValueError naming a block that the cache does not hold."""
+    names = np.asarray(descriptor_names).astype(str)
+    if descriptors.ndim != 2 or descriptors.shape[1] != names.shape[0]:
+        raise ValueError(
+            f"descriptors must have shape (V, {names.shape[0]}) to match descriptor_names, got "
+            f"{tuple(descriptors.shape)}"
+        )
+    if isinstance(blocks, str):
+        blocks = (blocks,)
+    present = list(dict.fromkeys(names))
+    columns = []
+    for block in blocks:
+        idx = np.flatnonzero(names == block)
+        if idx.size == 0:
+            raise ValueError(
+                f"descriptor block {block!r} is not in the cache, which holds "
+                f"{', '.join(present) or 'nothing'}; recompute the cache with {block!r} in "
+                "PrecomputeConfig.descriptors, or drop it from the network's descriptors"
+            )
+        columns.append(idx)
+    columns = np.concatenate(columns)
+    if isinstance(descriptors, torch.Tensor):
+        return descriptors[:, torch.from_numpy(columns).to(descriptors.device)]
+    return descriptors[:, columns]
+
+
+# ---------------------------------------------------------------------------------------------
+# Modules
+# ---------------------------------------------------------------------------------------------
+
+
+class ConcatLinear(nn.Module):
+    """A linear layer on the concatenation of several inputs, stored as one weight block per
+    input: Σ_i x_i @ W_iᵀ + b, with x_i (V, d_i) → (V, out).
+
+    Equal to ``nn.Linear(Σ d_i, out)`` on ``torch.cat(xs, 1)`` (same initialisation, ±1/√Σd_i),
+    but autograd computes no gradient for an input that needs none: on FAUST the 795-d input
+    block is 78 % of the classifier's input, and its (V, 795) gradient would cost one
+    6890 × 6890 × 795 product per step for nothing.
+    """
+
+    def __init__(self, in_dims: list[int] | tuple[int, ...], out_features: int):
+        super().__init__()
+        self.in_dims = tuple(int(d) for d in in_dims)
+        self.out_features = int(out_features)
+        bound = 1.0 / math.sqrt(sum(self.in_dims))
+        self.weights = nn.ParameterList(
+            nn.Parameter(torch.empty(out_features, d).uniform_(-bound, bound)) for d in in_dims
+        )
+        self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
+
+    def extra_repr(self) -> str:
+        return f"in_dims={self.in_dims}, out_features={self.out_features}"
+
+    def forward(self, xs: list[torch.Tensor]) -> torch.Tensor:
+        if len(xs) != len(self.in_dims):
+            raise ValueError(f"expected {len(self.in_dims)} inputs, got {len(xs)}")
+        out = torch.addmm(self.bias, xs[0], self.weights[0].t())
+        for x, w in zip(xs[1:], self.weights[1:], strict=True):
+            out = out.addmm_(x, w.t())  # in place: addmm's backward does not need its input
+        return out
+
+
+class CorrespondenceNet(nn.Module):
+    """The network of a :class:`NetworkConfig`: ``forward(x (V, in_dim), op) → logits
+    (V, n_classes)``, x the selected descriptors, op the shape's
+    :class:`shapecorr.layers.TorchPatchOperator`."""
+
+    def __init__(self, config: NetworkConfig, in_dim: int, n_classes: int):
+        super().__init__()
+        if in_dim < 1 or n_classes < 1:
+            raise ValueError(f"in_dim and n_classes must be positive, got {in_dim}, {n_classes}")
+        self.config = config
+        self.in_dim, self.n_classes = int(in_dim), int(n_classes)
+        c = config
+        width = in_dim
+        self.input_linear = None
+        if c.input_linear is not None:
+            self.input_linear = nn.Linear(in_dim, c.input_linear)
+            width = c.input_linear
+        self.gc = nn.ModuleList()
+        for w in c.gc_widths:
+            self.gc.append(
+                CombinedGC(
+                    width,
+                    w,
+                    dropout=c.dropout,
+                    n_rho=c.n_rho,
+                    n_theta=c.n_theta,
+                    batch_norm=c.batch_norm,
+                    relu=c.gc_relu,
+                    algorithm=c.gc_algorithm,
+                )
+            )
+            width = w
+        self.adjusted = None
+        gc_dims = list(c.gc_widths)
+        if c.adjusted_linear is not None:
+            self.adjusted = nn.ModuleList(nn.Linear(w, c.adjusted_linear) for w in c.gc_widths)
+            gc_dims = [c.adjusted_linear] * len(c.gc_widths)
+        head_dims = ([in_dim] + gc_dims) if c.concat else gc_dims[-1:]
+        if c.classifier_hidden is not None:
+            self.hidden = ConcatLinear(head_dims, c.classifier_hidden)
+            self.classifier = nn.Linear(c.classifier_hidden, n_classes)
+        else:
+            self.hidden = None
+            self.classifier = ConcatLinear(head_dims, n_classes)
+
+    def forward(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
+        if x.dim() != 2 or x.shape[1] != self.in_dim:
+            raise ValueError(f"x must have shape (V, {self.in_dim}), got {tuple(x.shape)}")
+        if x.shape[0] != op.n_vertices:
+            raise ValueError(f"x has {x.shape[0]} vertices, the patch operator {op.n_vertices}")
+        h = x if self.input_linear is None else torch.relu(self.input_linear(x))
+        outputs = []
+        for layer in self.gc:
+            h = layer(h, op)
+            outputs.append(h)
+        if self.adjusted is not None:
+            outputs = [torch.relu(lin(o)) for lin, o in zip(self.adjusted, outputs, strict=True)]
+        parts = [x, *outputs] if self.config.concat else outputs[-1:]
+        if self.hidden is None:
+            return self.classifier(parts)
+        return self.classifier(torch.relu(self.hidden(parts)))
+
+
+def build_model(config: NetworkConfig, in_dim: int, n_classes: int) -> CorrespondenceNet:
+    """The network of ``config`` for ``in_dim`` input channels (the selected descriptors'
+    width) and ``n_classes`` labels (the reference shape's vertex count)."""
+    return CorrespondenceNet(config, in_dim, n_classes)

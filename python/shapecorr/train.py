@@ -1,0 +1,378 @@
+"""``shapecorr train``: fit a GC network on a precompute cache, one shape per step.
+
+A run lives in one folder: ``config.toml`` (the experiment, as given), ``last.pt`` (the
+checkpoint after the latest finished epoch), ``model.pt`` (the model after the last epoch,
+for ``evaluate`` and ``match``), ``metrics.csv`` (one row per epoch) and, when TensorBoard
+is installed, its event files under ``tb/``. Every file is written atomically, so a killed
+run leaves the previous epoch's files intact, and ``resume=True`` continues from
+``last.pt``: the shuffling order is drawn from (seed, epoch) and the random state that
+dropout uses is saved, so a resumed run ends with the same weights as an uninterrupted one.
+
+Correspondence is classification over the reference shape's vertices: the loss is the
+cross-entropy of the network's logits at every vertex with a known label (label ≥ 0), and
+accuracy is the fraction of those vertices whose arg-max is exactly the true vertex.
+
+Multi-GPU: started by ``torchrun --nproc_per_node G``, each process trains on every G-th
+shape with DistributedDataParallel; rank 0 writes the files.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from shapecorr import cache
+from shapecorr.layers import TorchPatchOperator
+from shapecorr.network import NetworkConfig, TrainConfig, build_model, select_descriptors
+
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class Shape:
+    """One training or test shape on the device: x (V, D) float32 selected descriptors, the
+    patch operator, labels (V,) int64 (−1 unknown)."""
+
+    name: str
+    split: str
+    x: torch.Tensor
+    op: TorchPatchOperator
+    labels: torch.Tensor
+
+
+def cache_files(cache_dir: str | os.PathLike) -> list[Path]:
+    """The sample files of a precompute cache, sorted by name."""
+    files = sorted(p for p in Path(cache_dir).glob("*.npz") if p.is_file())
+    if not files:
+        raise FileNotFoundError(
+            f"no cached samples (*.npz) in {cache_dir}: run `shapecorr precompute` first"
+        )
+    return files
+
+
+def load_shapes(
+    cache_dir: str | os.PathLike, blocks: tuple[str, ...], device: torch.device
+) -> tuple[list[Shape], dict]:
+    """Every cached sample as a :class:`Shape` on ``device``, and the cache's common meta
+    (n_classes, reference, precompute config, gv range). Samples must agree on those."""
+    shapes, meta = [], None
+    for path in cache_files(cache_dir):
+        s = cache.read_sample(path)
+        common = {k: s.meta.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
+        common["precompute"] = s.meta.get("config")
+        if meta is None:
+            meta = common
+        elif common != meta:
+            raise ValueError(f"{path.name} was precomputed differently from the rest of the cache")
+        x = select_descriptors(s.descriptors, s.descriptor_names, blocks)
+        shapes.append(
+            Shape(
+                name=s.meta.get("name", path.stem),
+                split=s.meta.get("split", "train"),
+                x=torch.as_tensor(np.ascontiguousarray(x)).to(device),
+                op=TorchPatchOperator.from_sample(s).to(device),
+                labels=torch.from_numpy(s.labels).to(device),
+            )
+        )
+    return shapes, meta
+
+
+class OperatorBudget:
+    """Keeps the spectral forms of the patch operators (built on first use, 264 MB for a
+    FAUST shape) of as many shapes as fit in ``max_bytes``; the others are released after
+    each use and rebuilt when next needed (about 0.6 s for FAUST on 2 cores). 80 FAUST
+    shapes would otherwise hold 21 GB."""
+
+    def __init__(self, max_bytes: float):
+        self.max_bytes = float(max_bytes)
+        self.kept: set[int] = set()
+        self.used = 0
+
+    def after_use(self, shape: Shape) -> None:
+        if id(shape) in self.kept:
+            return
+        spec = shape.op._spectral
+        size = 0 if spec is None else spec.nbytes
+        if self.used + size <= self.max_bytes:
+            self.kept.add(id(shape))
+            self.used += size
+        else:
+            shape.op.release_spectral()
+
+
+def step_loss(model, shape: Shape) -> tuple[torch.Tensor, int, int]:
+    """(cross-entropy over the labelled vertices, #correct, #labelled) for one shape."""
+    logits = model(shape.x, shape.op)
+    known = shape.labels >= 0
+    loss = F.cross_entropy(logits[known], shape.labels[known])
+    correct = int((logits[known].argmax(dim=1) == shape.labels[known]).sum())
+    return loss, correct, int(known.sum())
+
+
+@torch.no_grad()
+def evaluate_shapes(
+    model, shapes: list[Shape], budget: OperatorBudget | None = None
+) -> tuple[float, float]:
+    """(mean loss, accuracy at zero error) over ``shapes``, in eval mode."""
+    model.eval()
+    total, correct, count = 0.0, 0, 0
+    for s in shapes:
+        loss, c, n = step_loss(model, s)
+        if budget is not None:
+            budget.after_use(s)
+        total += float(loss) * n
+        correct += c
+        count += n
+    return (total / max(count, 1), correct / max(count, 1))
+
+
+@torch.no_grad()
+def predict(model, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
+    """Log-probabilities (V, n_classes) over the reference's vertices."""
+    model.eval()
+    return F.log_softmax(model(x, op), dim=1)
+
+
+def _save_atomic(obj, path: Path) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    cache.write_atomic_bytes(path, buf.getvalue())
+
+
+def _write_metrics(path: Path, rows: list[dict]) -> None:
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    cache.write_atomic_bytes(path, out.getvalue().encode())
+
+
+def _order(n: int, seed: int, epoch: int) -> list[int]:
+    """The shuffled shape order of an epoch: a function of (seed, epoch) only."""
+    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    return torch.randperm(n, generator=g).tolist()
+
+
+def resolve_device(device: str | None) -> torch.device:
+    """``auto`` (or None): CUDA when available, else CPU; or the named torch device."""
+    if device in (None, "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def _distributed() -> tuple[int, int]:
+    """(rank, world size) under torchrun, initialising the process group; (0, 1) otherwise."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), world
+
+
+def train(
+    cache_dir: str | os.PathLike,
+    run_dir: str | os.PathLike,
+    network: NetworkConfig,
+    training: TrainConfig,
+    *,
+    config_text: str | None = None,
+    device: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] = lambda m: tqdm.write(m, file=sys.stderr),
+    after_step: Callable[[int, int], None] | None = None,
+    operator_memory: float = 8e9,
+) -> list[dict]:
+    """Train ``network`` on the cache's training shapes for ``training.epochs`` epochs,
+    testing on its test shapes after each epoch; returns the metrics rows.
+
+    ``after_step(epoch, step)`` is called after each optimiser step (tests use it to stop a
+    run part-way). With ``resume``, training continues after the epoch of ``run_dir/last.pt``.
+    ``operator_memory`` (bytes) bounds the spectral patch operators kept between epochs
+    (:class:`OperatorBudget`).
+    """
+    run = Path(run_dir)
+    rank, world = _distributed()
+    dev = resolve_device(device)
+    if world > 1 and dev.type == "cuda":
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(dev)
+    shapes, meta = load_shapes(cache_dir, network.descriptors, dev)
+    train_set = [s for s in shapes if s.split == "train"]
+    test_set = [s for s in shapes if s.split == "test"]
+    if not train_set:
+        raise ValueError(f"the cache {cache_dir} holds no training shapes")
+    n_classes = int(meta["n_classes"])
+    in_dim = int(train_set[0].x.shape[1])
+    precompute = meta["precompute"] or {}
+    for key in ("n_rho", "n_theta"):
+        if key in precompute and precompute[key] != getattr(network, key):
+            raise ValueError(
+                f"the network expects {key}={getattr(network, key)} but the cache was "
+                f"precomputed with {key}={precompute[key]}"
+            )
+
+    torch.manual_seed(training.seed)
+    model = build_model(network, in_dim, n_classes).to(dev)
+    optimizer = torch.optim.Adam(
+        model.parameters(), lr=training.lr, weight_decay=training.weight_decay
+    )
+    rows: list[dict] = []
+    start_epoch = 0
+    last = run / "last.pt"
+    if resume and last.is_file():
+        ckpt = torch.load(last, map_location=dev, weights_only=False)
+        if ckpt["network"] != asdict(network) or ckpt["train"]["seed"] != training.seed:
+            raise ValueError(f"{last} was written by a different configuration; not resuming")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        torch.set_rng_state(ckpt["rng"])
+        if dev.type == "cuda" and ckpt.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state(ckpt["cuda_rng"], dev)
+        rows = ckpt["metrics"]
+        start_epoch = ckpt["epoch"] + 1
+        log(f"resuming {run} after epoch {ckpt['epoch'] + 1}")
+    elif resume:
+        log(f"no checkpoint in {run}; starting from scratch")
+
+    if rank == 0:
+        run.mkdir(parents=True, exist_ok=True)
+        if config_text is not None:
+            cache.write_atomic_bytes(run / "config.toml", config_text.encode())
+    trained = model
+    if world > 1:
+        trained = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[dev.index] if dev.type == "cuda" else None
+        )
+    board = _tensorboard(run / "tb") if rank == 0 else None
+    budget = OperatorBudget(operator_memory)
+    header = {
+        "network": asdict(network),
+        "train": asdict(training),
+        "in_dim": in_dim,
+        "n_classes": n_classes,
+        "cache": meta,
+        "version": CHECKPOINT_VERSION,
+    }
+    for epoch in range(start_epoch, training.epochs):
+        t0 = time.perf_counter()
+        trained.train()
+        order = _order(len(train_set), training.seed, epoch)
+        if world > 1:  # every rank takes the same number of steps (DDP syncs each one)
+            order = (order * 2)[: -(-len(order) // world) * world][rank::world]
+        total, correct, count = 0.0, 0, 0
+        bar = tqdm(
+            order,
+            desc=f"epoch {epoch + 1}/{training.epochs}",
+            unit="shape",
+            disable=not progress or rank != 0,
+            file=sys.stderr,
+            leave=False,
+        )
+        for step, i in enumerate(bar):
+            optimizer.zero_grad(set_to_none=True)
+            loss, c, n = step_loss(trained, train_set[i])
+            loss.backward()
+            optimizer.step()
+            budget.after_use(train_set[i])
+            total += float(loss.detach()) * n
+            correct += c
+            count += n
+            bar.set_postfix(loss=f"{total / count:.3f}", acc=f"{correct / count:.3f}")
+            if after_step is not None:
+                after_step(epoch, step)
+        test_loss, test_acc = (np.nan, np.nan)
+        if test_set:
+            test_loss, test_acc = evaluate_shapes(model, test_set, budget)
+        row = {
+            "epoch": epoch + 1,
+            "train_loss": total / max(count, 1),
+            "train_accuracy": correct / max(count, 1),
+            "test_loss": test_loss,
+            "test_accuracy": test_acc,
+            "seconds": time.perf_counter() - t0,
+        }
+        rows.append(row)
+        if rank == 0:
+            log(
+                f"epoch {epoch + 1}/{training.epochs}: train loss {row['train_loss']:.4f} "
+                f"acc {row['train_accuracy']:.4f}, test acc {test_acc:.4f} "
+                f"({row['seconds']:.1f} s)"
+            )
+            ckpt = {
+                **header,
+                "epoch": epoch,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "rng": torch.get_rng_state(),
+                "cuda_rng": torch.cuda.get_rng_state(dev) if dev.type == "cuda" else None,
+                "metrics": rows,
+            }
+            _save_atomic(ckpt, last)
+            _write_metrics(run / "metrics.csv", rows)
+            if board is not None:
+                for k, v in row.items():
+                    if k != "epoch":
+                        board.add_scalar(k, v, epoch + 1)
+    if rank == 0:
+        _save_atomic({**header, "model": model.state_dict(), "metrics": rows}, run / "model.pt")
+        if board is not None:
+            board.close()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
+    return rows
+
+
+def _tensorboard(path: Path):
+    """A TensorBoard writer when the ``tensorboard`` package is installed, else None."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(path))
+
+
+@dataclass
+class TrainedModel:
+    """A model read back from ``model.pt`` (or ``last.pt``), in eval mode, and its header."""
+
+    model: torch.nn.Module
+    network: NetworkConfig
+    n_classes: int
+    cache_meta: dict
+    device: torch.device
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str | None = None) -> TrainedModel:
+        dev = resolve_device(device)
+        ckpt = torch.load(path, map_location=dev, weights_only=False)
+        if ckpt.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"{path} is not a shapecorr model (or from another version)")
+        network = NetworkConfig(**ckpt["network"])
+        model = build_model(network, ckpt["in_dim"], ckpt["n_classes"]).to(dev)
+        model.load_state_dict(ckpt["model"])
+        model.eval()
+        return cls(model, network, int(ckpt["n_classes"]), ckpt["cache"], dev)
+
+    def log_probs(self, descriptors, descriptor_names, op: TorchPatchOperator) -> torch.Tensor:
+        """(V, n_classes) log-probabilities for one shape's cached descriptors."""
+        x = select_descriptors(descriptors, descriptor_names, self.network.descriptors)
+        x = torch.as_tensor(np.ascontiguousarray(x), device=self.device)
+        return predict(self.model, x, op.to(self.device))

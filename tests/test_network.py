@@ -1,0 +1,359 @@
+"""Geodesic convolution layers and the networks built from them: exactness against a direct
+reference, gradients, rotation invariance, every experiment config, descriptor selection."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import torch
+
+import shapecorr_rs as sc
+from conftest import REPO, sphere
+from shapecorr.layers import (
+    CombinedGC,
+    GeodesicConv,
+    SpectralPatchOperator,
+    TorchPatchOperator,
+    angular_max_pool,
+    inverse_real_dft_matrix,
+    real_dft_matrix,
+    sparse_matmul,
+)
+from shapecorr.network import (
+    ConcatLinear,
+    NetworkConfig,
+    TrainConfig,
+    build_model,
+    load_config,
+    select_descriptors,
+)
+
+ALGORITHMS = ["spectral", "patch_fft"]
+CONFIGS = sorted((REPO / "configs").glob("*.toml"))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """These shapes are tiny: on shared cores torch's second thread only adds waiting (the file
+    took 30 s on 2 loaded cores with 2 threads, 7 s with 1)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def random_patch_matrix(n_vertices, n_rho, n_theta, seed=0, per_row=4):
+    """A (V·Nρ·Nθ, V) CSR matrix like a patch operator: ``per_row`` positive weights per row
+    summing to one, on vertices near the centre (so rows of one disk share columns)."""
+    rng = np.random.default_rng(seed)
+    n_rows = n_vertices * n_rho * n_theta
+    centre = np.repeat(np.arange(n_vertices), n_rho * n_theta * per_row)
+    cols = (centre + rng.integers(-3, 4, size=centre.size)) % n_vertices
+    rows = np.repeat(np.arange(n_rows), per_row)
+    vals = rng.uniform(0.1, 1.0, size=rows.size)
+    m = sp.csr_array((vals, (rows, cols)), shape=(n_rows, n_vertices))
+    m.sum_duplicates()
+    return sp.csr_array(m / m.sum(axis=1)[:, None])
+
+
+def naive_gc(m_dense, x, weight, bias, n_rho, n_theta):
+    """out[v, o, r] = b[o] + Σ W[o, c, ρ, θ] P[v, ρ, (θ + r) mod Nθ, c], written out."""
+    n_vertices = x.shape[0]
+    patches = (m_dense @ x).view(n_vertices, n_rho, n_theta, x.shape[1])
+    shift = (torch.arange(n_theta)[:, None] + torch.arange(n_theta)[None, :]) % n_theta
+    rotated = patches[:, :, shift, :]  # (V, ρ, θ, r, c) = P[v, ρ, (θ + r) mod Nθ, c]
+    return torch.einsum("ocpt,vptrc->vor", weight, rotated) + bias[:, None]
+
+
+@pytest.fixture(params=[(23, 3, 8), (17, 2, 5)], ids=["theta8", "theta5"])
+def tiny(request):
+    """A random operator: (scipy matrix, TorchPatchOperator float64, dense float64, Nρ, Nθ)."""
+    n_vertices, n_rho, n_theta = request.param
+    m = random_patch_matrix(n_vertices, n_rho, n_theta)
+    op = TorchPatchOperator.from_scipy(m, n_rho, n_theta, dtype=torch.float64)
+    return m, op, torch.from_numpy(m.toarray()), n_rho, n_theta
+
+
+# ---------------------------------------------------------------------------------------------
+# Building blocks
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n_theta", [1, 2, 5, 8, 16])
+def test_real_dft_matrix_matches_numpy_rfft_and_inverts(n_theta):
+    a = np.random.default_rng(1).normal(size=(n_theta, 3))
+    spectrum = np.fft.rfft(a, axis=0)
+    expect = [spectrum[0].real]
+    for k in range(1, (n_theta - 1) // 2 + 1):
+        expect += [spectrum[k].real, spectrum[k].imag]
+    if n_theta % 2 == 0:
+        expect.append(spectrum[n_theta // 2].real)
+    f = real_dft_matrix(n_theta)
+    np.testing.assert_allclose(f @ a, np.stack(expect), atol=1e-12)
+    np.testing.assert_allclose(inverse_real_dft_matrix(n_theta) @ f, np.eye(n_theta), atol=1e-12)
+
+
+def test_sparse_matmul_gradcheck():
+    m = random_patch_matrix(9, 2, 3, seed=2)
+    op = TorchPatchOperator.from_scipy(m, 2, 3, dtype=torch.float64)
+    x = torch.randn(9, 4, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: sparse_matmul(op.matrix, op.matrix_t, x), (x,))
+    np.testing.assert_allclose(op.patches(x).detach().numpy().reshape(-1, 4), m @ x.detach())
+
+
+def test_sparse_matmul_backward_matches_torch_generic_autograd():
+    m = random_patch_matrix(30, 5, 16, seed=3)
+    op = TorchPatchOperator.from_scipy(m, 5, 16)
+    x = torch.randn(30, 6, requires_grad=True)
+    g = torch.randn(30 * 80, 6)
+    (sparse_matmul(op.matrix, op.matrix_t, x) * g).sum().backward()
+    ours, x.grad = x.grad, None
+    (torch.sparse.mm(op.matrix.to_sparse_coo(), x) * g).sum().backward()
+    torch.testing.assert_close(ours, x.grad)
+
+
+def test_patch_operator_checks_shapes():
+    m = random_patch_matrix(10, 2, 4)
+    with pytest.raises(ValueError, match="expected"):
+        TorchPatchOperator.from_scipy(m, 3, 4)
+    op = TorchPatchOperator.from_scipy(m, 2, 4)
+    with pytest.raises(ValueError, match=r"\(10, C\)"):
+        op.patches(torch.zeros(11, 2))
+    gc = GeodesicConv(3, 2, n_rho=2, n_theta=5)
+    with pytest.raises(ValueError, match="n_theta=4"):
+        gc(torch.zeros(10, 3), op)
+
+
+def test_spectral_operator_has_30_entries_per_linked_ring_vertex():
+    m = random_patch_matrix(40, 5, 16, seed=4)
+    spec = SpectralPatchOperator.from_patch_matrix(m, 5, 16)
+    coo = m.tocoo()
+    linked = np.unique((coo.row // 16) * 40 + coo.col).size  # distinct (v, ρ, u)
+    assert spec.matrix._nnz() == 30 * linked
+    assert tuple(spec.matrix.shape) == (16 * 40, 40 * 5 * 16)
+    dense = spec.matrix.to_dense()
+    torch.testing.assert_close(spec.matrix_t.to_dense(), dense.T)
+
+
+# ---------------------------------------------------------------------------------------------
+# Geodesic convolution
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_gc_forward_and_gradients_match_naive_reference(tiny, algorithm):
+    _, op, dense, n_rho, n_theta = tiny
+    torch.manual_seed(0)
+    gc = GeodesicConv(4, 3, n_rho, n_theta, algorithm=algorithm).double()
+    x = torch.randn(op.n_vertices, 4, dtype=torch.float64, requires_grad=True)
+    g = torch.randn(op.n_vertices, 3, n_theta, dtype=torch.float64)
+
+    out = gc(x, op)
+    assert out.shape == (op.n_vertices, 3, n_theta)
+    (out * g).sum().backward()
+    ours = [t.grad.clone() for t in (x, gc.weight, gc.bias)]
+    for t in (x, gc.weight, gc.bias):
+        t.grad = None
+    ref = naive_gc(dense, x, gc.weight, gc.bias, n_rho, n_theta)
+    (ref * g).sum().backward()
+    torch.testing.assert_close(out, ref)
+    for a, b in zip(ours, (x.grad, gc.weight.grad, gc.bias.grad), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_gc_gradcheck(algorithm):
+    m = random_patch_matrix(7, 2, 4, seed=5)
+    op = TorchPatchOperator.from_scipy(m, 2, 4, dtype=torch.float64)
+    gc = GeodesicConv(3, 2, 2, 4, algorithm=algorithm).double()
+    x = torch.randn(7, 3, dtype=torch.float64, requires_grad=True)
+    w = gc.weight.detach().clone().requires_grad_()
+    b = gc.bias.detach().clone().requires_grad_()
+
+    def f(x, weight, bias):
+        return torch.func.functional_call(gc, {"weight": weight, "bias": bias}, (x, op))
+
+    assert torch.autograd.gradcheck(f, (x, w, b))
+
+
+def test_algorithms_agree_on_a_mesh_patch_operator():
+    v, f = sphere(2)
+    po = sc.Mesh(v, f).patch_operator(0.15)
+    op = TorchPatchOperator.from_scipy(po.matrix, po.n_rho, po.n_theta)
+    x = torch.randn(op.n_vertices, 6)
+    a = GeodesicConv(6, 5, algorithm="spectral")
+    b = GeodesicConv(6, 5, algorithm="patch_fft")
+    b.load_state_dict(a.state_dict())
+    ref = naive_gc(torch.from_numpy(po.matrix.toarray()), x, a.weight, a.bias, 5, 16)
+    with torch.no_grad():
+        torch.testing.assert_close(a(x, op), ref, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(b(x, op), ref, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_angular_max_pool_invariant_to_rotating_each_disk(tiny, algorithm):
+    # Turning the angular origin of every disk by its own number of rays (rolling its patch
+    # along θ) only permutes the rotations the layer tries: the pooled output is unchanged.
+    m, op, _, n_rho, n_theta = tiny
+    V = op.n_vertices
+    shift = np.random.default_rng(6).integers(0, n_theta, size=V)
+    v, ring, ray = np.meshgrid(np.arange(V), np.arange(n_rho), np.arange(n_theta), indexing="ij")
+    source = (v * n_rho + ring) * n_theta + (ray + shift[:, None, None]) % n_theta
+    rolled = TorchPatchOperator.from_scipy(m[source.ravel()], n_rho, n_theta, dtype=torch.float64)
+    x = torch.randn(V, 4, dtype=torch.float64)
+    gc = GeodesicConv(4, 5, n_rho, n_theta, algorithm=algorithm).double()
+    with torch.no_grad():
+        out, out_rolled = gc(x, op), gc(x, rolled)
+        assert not torch.allclose(out, out_rolled)
+        torch.testing.assert_close(angular_max_pool(out_rolled), angular_max_pool(out))
+        for i in range(V):  # more precisely, rotation r of the rolled disk is r + shift
+            torch.testing.assert_close(out_rolled[i], out[i].roll(-int(shift[i]), dims=-1))
+
+
+def test_combined_gc_normalises_over_vertices():
+    m = random_patch_matrix(40, 5, 16)
+    op = TorchPatchOperator.from_scipy(m, 5, 16)
+    layer = CombinedGC(6, 8, dropout=0.5, relu=False)
+    y = layer(torch.randn(40, 6), op)
+    assert y.shape == (40, 8)
+    torch.testing.assert_close(y.mean(0), torch.zeros(8), atol=1e-5, rtol=0)
+    layer.eval()
+    x = torch.randn(40, 6)
+    torch.testing.assert_close(layer(x, op), layer(x, op))  # no dropout in eval mode
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_gc_on_cuda_matches_cpu(algorithm):
+    m = random_patch_matrix(50, 5, 16)
+    op = TorchPatchOperator.from_scipy(m, 5, 16)
+    op.spectral()
+    gc = GeodesicConv(6, 4, algorithm=algorithm)
+    x = torch.randn(50, 6, requires_grad=True)
+    gc(x, op).amax(-1).sum().backward()
+    grad_cpu = gc.weight.grad.clone()
+    gc.zero_grad()
+    gc_cuda, op_cuda = gc.cuda(), op.to("cuda")
+    xc = x.detach().cuda().requires_grad_()
+    out = gc_cuda(xc, op_cuda)
+    out.amax(-1).sum().backward()
+    torch.testing.assert_close(gc_cuda.weight.grad.cpu(), grad_cpu, rtol=1e-4, atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------------
+# Networks and configs
+# ---------------------------------------------------------------------------------------------
+
+
+def tiny_descriptors(n_vertices, seed=0):
+    """Random descriptors with small gv / hks / shot blocks: (V, 12), names (12,)."""
+    names = np.array(["gv"] * 5 + ["hks"] * 3 + ["shot"] * 4)
+    x = np.random.default_rng(seed).normal(size=(n_vertices, names.size)).astype(np.float32)
+    return x, names
+
+
+def test_every_experiment_config_builds_and_trains_one_step():
+    assert len(CONFIGS) >= 10, CONFIGS
+    V, n_classes = 50, 11
+    op = TorchPatchOperator.from_scipy(random_patch_matrix(V, 5, 16), 5, 16)
+    descriptors, names = tiny_descriptors(V)
+    labels = torch.from_numpy(np.random.default_rng(0).integers(-1, n_classes, size=V))
+    for path in CONFIGS:
+        assert path.read_text().startswith("#"), f"{path.name}: no comment naming the thesis row"
+        net, train = load_config(path)
+        x = torch.from_numpy(select_descriptors(descriptors, names, net.descriptors))
+        torch.manual_seed(train.seed)
+        model = build_model(net, x.shape[1], n_classes)
+        logits = model(x, op)
+        assert logits.shape == (V, n_classes), path.name
+        loss = torch.nn.functional.cross_entropy(logits, labels, ignore_index=-1)
+        loss.backward()
+        assert all(p.grad is not None for p in model.parameters()), path.name
+
+
+def test_full_config_is_the_thesis_model():
+    net, train = load_config(REPO / "configs" / "full.toml")
+    assert net == NetworkConfig()
+    assert (train.lr, train.epochs) == (1e-3, 100)
+    model = build_model(net, 795, 6890)
+    assert [layer.conv.out_channels for layer in model.gc] == [32, 64, 128]
+    assert model.classifier.in_dims == (795, 32, 64, 128)
+
+
+def test_gcnn3_config_is_masci_et_al():
+    net, _ = load_config(REPO / "configs" / "gcnn3.toml")
+    assert net == NetworkConfig.from_dict({"architecture": "gcnn3"})
+    model = build_model(net, 150, 100)
+    assert model.input_linear.out_features == 16
+    assert model.hidden.in_dims == (128,) and model.classifier.in_features == 256
+    assert all(isinstance(layer.norm, torch.nn.Identity) for layer in model.gc)
+    with pytest.raises(ValueError, match="concat = false"):
+        NetworkConfig(architecture="gcnn3")
+
+
+def test_concat_linear_equals_linear_on_concatenation():
+    torch.manual_seed(0)
+    layer = ConcatLinear([3, 4, 2], 5)
+    xs = [torch.randn(6, d, requires_grad=i > 0) for i, d in enumerate([3, 4, 2])]
+    lin = torch.nn.Linear(9, 5)
+    with torch.no_grad():
+        lin.weight.copy_(torch.cat(list(layer.weights), 1))
+        lin.bias.copy_(layer.bias)
+    g = torch.randn(6, 5)
+    (layer(xs) * g).sum().backward()
+    ours = [x.grad.clone() for x in xs[1:]]
+    for x in xs[1:]:
+        x.grad = None
+    (lin(torch.cat(xs, 1)) * g).sum().backward()
+    torch.testing.assert_close(torch.cat([w.grad for w in layer.weights], 1), lin.weight.grad)
+    torch.testing.assert_close(layer.bias.grad, lin.bias.grad)
+    for a, x in zip(ours, xs[1:], strict=True):
+        torch.testing.assert_close(a, x.grad)
+    assert xs[0].grad is None
+
+
+def test_config_rejects_unknown_and_mistyped_fields(tmp_path: Path):
+    with pytest.raises(ValueError, match="unknown NetworkConfig field.*widths"):
+        NetworkConfig.from_dict({"widths": [1, 2]})
+    with pytest.raises(TypeError, match="gc_widths must be a list"):
+        NetworkConfig.from_dict({"gc_widths": 32})
+    with pytest.raises(TypeError, match="concat must be true or false"):
+        NetworkConfig.from_dict({"concat": 1})
+    with pytest.raises(ValueError, match="unknown descriptor block"):
+        NetworkConfig.from_dict({"descriptors": ["sift"]})
+    with pytest.raises(ValueError, match="dropout"):
+        NetworkConfig(dropout=1.0)
+    with pytest.raises(ValueError, match="unknown TrainConfig field.*batch"):
+        TrainConfig.from_dict({"batch": 4})
+    path = tmp_path / "x.toml"
+    path.write_text("[network]\ngc_widths = [8]\n[optimizer]\nlr = 1\n")
+    with pytest.raises(ValueError, match=r"x.toml: unknown table.*optimizer"):
+        load_config(path)
+    path.write_text("[network]\ngc_widths = [8, 16]\ninput_linear = 4\n[train]\nlr = 0.01\n")
+    net, train = load_config(path)
+    assert net.gc_widths == (8, 16) and net.input_linear == 4 and train.lr == 0.01
+    assert train.epochs == TrainConfig().epochs
+
+
+def test_select_descriptors_picks_blocks_in_order_and_names_missing_ones():
+    x, names = tiny_descriptors(4)
+    out = select_descriptors(x, names, ("shot", "gv"))
+    np.testing.assert_array_equal(out, np.concatenate([x[:, 8:], x[:, :5]], axis=1))
+    out_t = select_descriptors(torch.from_numpy(x), names, ("hks",))
+    assert isinstance(out_t, torch.Tensor) and out_t.shape == (4, 3)
+    with pytest.raises(ValueError, match="'wks' is not in the cache, which holds gv, hks, shot"):
+        select_descriptors(x, names, ("gv", "wks"))
+    with pytest.raises(ValueError, match="shape"):
+        select_descriptors(x[:, :5], names, ("gv",))
+
+
+def test_model_checks_its_inputs():
+    op = TorchPatchOperator.from_scipy(random_patch_matrix(20, 5, 16), 5, 16)
+    model = build_model(NetworkConfig(gc_widths=(4,)), 12, 7)
+    with pytest.raises(ValueError, match=r"\(V, 12\)"):
+        model(torch.zeros(20, 11), op)
+    with pytest.raises(ValueError, match="21 vertices"):
+        model(torch.zeros(21, 12), op)

@@ -1,0 +1,132 @@
+"""Training, resume, evaluation and matching end to end on a small synthetic cache (CPU)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+torch = pytest.importorskip("torch")
+
+from shapecorr import cache, datasets, evaluate, network, train  # noqa: E402
+from shapecorr.precompute import precompute_dataset  # noqa: E402
+
+N_VERTICES = 1000
+NET = network.NetworkConfig(descriptors=("gv", "hks", "shot"), gc_widths=(16, 16, 16), dropout=0.1)
+TRAIN = network.TrainConfig(lr=1e-2, epochs=3, seed=7)
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return datasets.synthetic(n_shapes=6, n_test=1, n_vertices=N_VERTICES, seed=3)
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory, dataset):
+    out = tmp_path_factory.mktemp("cache")
+    config = cache.PrecomputeConfig(n_eigen=60, radius=0.03)
+    report = precompute_dataset(dataset, out, config, progress=False)
+    assert report.ok, report.summary()
+    return out
+
+
+def _weights(run):
+    return torch.load(run / "model.pt", weights_only=False)["model"]
+
+
+def test_training_learns_far_above_chance(cache_dir, tmp_path):
+    rows = train.train(
+        cache_dir, tmp_path / "run", NET, dataclasses.replace(TRAIN, epochs=25), progress=False
+    )
+    chance = 1 / N_VERTICES
+    assert rows[-1]["train_loss"] < rows[0]["train_loss"]
+    assert rows[-1]["test_accuracy"] > 50 * chance, rows[-1]
+    lines = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert lines[0].startswith("epoch,train_loss") and len(lines) == 26
+
+
+def test_a_crashed_run_resumes_to_the_same_weights(cache_dir, tmp_path):
+    whole = tmp_path / "whole"
+    rows = train.train(cache_dir, whole, NET, TRAIN, progress=False)
+
+    def crash(epoch, step):
+        if epoch == 1 and step == 2:
+            raise KeyboardInterrupt("simulated kill in the middle of epoch 2")
+
+    broken = tmp_path / "broken"
+    with pytest.raises(KeyboardInterrupt):
+        train.train(cache_dir, broken, NET, TRAIN, progress=False, after_step=crash)
+    assert torch.load(broken / "last.pt", weights_only=False)["epoch"] == 0
+    assert not (broken / "model.pt").exists()
+    resumed = train.train(cache_dir, broken, NET, TRAIN, progress=False, resume=True)
+    a, b = _weights(whole), _weights(broken)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert [r["train_loss"] for r in resumed] == [r["train_loss"] for r in rows]
+
+
+def test_resume_refuses_another_configuration(cache_dir, tmp_path):
+    run = tmp_path / "run"
+    train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=1), progress=False)
+    other = dataclasses.replace(NET, gc_widths=(8, 8, 8))
+    with pytest.raises(ValueError, match="different configuration"):
+        train.train(cache_dir, run, other, TRAIN, progress=False, resume=True)
+
+
+def test_evaluate_and_match_end_to_end(cache_dir, tmp_path, dataset):
+    run = tmp_path / "run"
+    rows = train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=10), progress=False)
+    out = tmp_path / "eval"
+    results = evaluate.evaluate_model(run / "model.pt", cache_dir, out)
+    assert set(results) == {"sqrt_area", "diameter"}
+    ev = results["sqrt_area"]
+    assert ev.pooled_accuracy == pytest.approx(rows[-1]["test_accuracy"])
+    assert np.all(np.diff(ev.pooled_curve) >= 0) and ev.pooled_curve[-1] <= 1.0
+    summary = json.loads((out / "evaluation.json").read_text())
+    assert summary["split"] == "test" and "diameter" in summary
+    for name in ["curve_sqrt_area.csv", "curve_diameter.png"]:
+        assert (out / name).stat().st_size > 100
+
+    # match: a test shape against a training shape, both given as mesh files
+    shapes = {s.name: s for s in dataset.samples}
+    a, b = dataset.split("test")[0], dataset.split("train")[1]
+    paths = []
+    for s in (a, b):
+        v, f = shapes[s.name].arrays()
+        paths.append(tmp_path / f"{s.name}.ply")
+        trimesh.Trimesh(v, f, process=False).export(paths[-1])
+    m = evaluate.match_files(paths[0], paths[1], run / "model.pt", tmp_path / "match")
+    assert m.a_to_b.shape == (N_VERTICES,) and m.a_to_b.min() >= 0
+    assert m.a_to_b.max() < N_VERTICES
+    written = sorted(p.name for p in (tmp_path / "match").iterdir())
+    assert written == sorted(
+        [f"{a.name}.ply", f"{b.name}.ply", f"{a.name}_to_{b.name}.txt", f"{a.name}_to_{b.name}.png"]
+    )
+    # Identity ground truth: the mean geodesic error of A → B on B is small.
+    geo = evaluate.metrics.ReferenceGeodesics.from_mesh(evaluate.sc.Mesh(*b.arrays()))
+    err = evaluate.metrics.geodesic_errors(m.a_to_b, np.arange(N_VERTICES), geo, "diameter")
+    assert err.mean() < 0.1
+
+
+def test_torchrun_trains_with_two_processes(cache_dir, tmp_path):
+    """DistributedDataParallel on the CPU (gloo): two ranks, one run folder written by rank 0."""
+    import subprocess
+    import sys
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        '[network]\ndescriptors = ["gv", "hks", "shot"]\ngc_widths = [8, 8]\ndropout = 0.1\n'
+        "[train]\nlr = 1e-2\nepochs = 2\nseed = 0\n"
+    )
+    run = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2"]
+    cmd += ["--master_port", "29533", "-m", "shapecorr.cli", "train", "--cache", str(cache_dir)]
+    cmd += ["--config", str(config), "--out", str(run), "--quiet", "--device", "cpu"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    ckpt = torch.load(run / "model.pt", weights_only=False)
+    assert len(ckpt["metrics"]) == 2 and ckpt["network"]["gc_widths"] == (8, 8)
