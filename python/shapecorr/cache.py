@@ -7,7 +7,8 @@ the same folder and renamed into place, so an interrupted run leaves no partial 
 
 File format (``numpy.savez_compressed``, no pickles):
 ``descriptors`` (V, D) float32; ``descriptor_names`` (D,) str — block name per column;
-``patch_indptr`` (V·Nρ·Nθ + 1,) int32, ``patch_indices`` int32, ``patch_data`` float32,
+``patch_row_nnz`` (V·Nρ·Nθ,) uint16 entries per row (the CSR row pointer is its cumulative
+sum), ``patch_indices`` uint16 (int32 above 65536 vertices), ``patch_data`` float32,
 ``patch_shape`` (2,) int64; ``labels`` (V,) int64 (−1 unknown); ``evals`` (k,) float64 in
 1 / diameter² (the shape scaled to unit geodesic diameter); ``meta`` () str — the JSON of
 :class:`PrecomputeConfig` and the key.
@@ -29,7 +30,7 @@ import scipy.sparse as sp
 import shapecorr_rs as sc
 from shapecorr import spectral
 
-FORMAT_VERSION = 2  # 2: spectra normalised to unit geodesic diameter
+FORMAT_VERSION = 3  # 2: spectra at unit geodesic diameter; 3: compact CSR pointers/indices
 DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
 
 
@@ -155,11 +156,28 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
+def _stored(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The on-disk form of a sample's arrays: the CSR row pointer as per-row entry counts
+    (``patch_row_nnz``, uint16) and the column indices as uint16 when the mesh has at most
+    65536 vertices; both compress far better (FAUST: 1.8 → 0.9 MB)."""
+    out = dict(arrays)
+    indptr = np.asarray(out.pop("patch_indptr"), dtype=np.int64)
+    counts = np.diff(indptr)
+    if counts.size and counts.max() >= 2**16:
+        raise ValueError(f"a patch row holds {counts.max()} entries, more than 65535")
+    out["patch_row_nnz"] = counts.astype(np.uint16)
+    if int(out["patch_shape"][1]) <= 2**16:
+        out["patch_indices"] = np.asarray(out["patch_indices"]).astype(np.uint16)
+    return out
+
+
 def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
-    """Write ``arrays`` and ``meta`` to ``path`` (compressed .npz), atomically. Compression
-    takes a FAUST sample from 41.9 to 24.4 MB (the patch indices shrink 8×) for about 1.3 s."""
+    """Write ``arrays`` (as :func:`precompute_shape` returns them) and ``meta`` to ``path``
+    (compressed .npz, see :func:`_stored`), atomically. Compression takes a FAUST sample
+    from 41.9 to about 23 MB for about 1.2 s."""
     meta_array = np.array(json.dumps(meta, sort_keys=True))
-    _atomic(path, lambda f: np.savez_compressed(f, meta=meta_array, **arrays))
+    stored = _stored(arrays)
+    _atomic(path, lambda f: np.savez_compressed(f, meta=meta_array, **stored))
 
 
 def write_atomic_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -203,7 +221,13 @@ def read_sample(path: Path) -> CachedSample:
     """Read a cache file written by :func:`write_atomic` (no pickles are loaded)."""
     with np.load(path, allow_pickle=False) as z:
         shape = tuple(int(x) for x in z["patch_shape"])
-        patch = sp.csr_array((z["patch_data"], z["patch_indices"], z["patch_indptr"]), shape=shape)
+        if "patch_row_nnz" in z.files:  # format 3
+            indptr = np.zeros(shape[0] + 1, dtype=np.int32)
+            np.cumsum(z["patch_row_nnz"], out=indptr[1:])
+        else:
+            indptr = z["patch_indptr"]
+        indices = z["patch_indices"].astype(np.int32, copy=False)
+        patch = sp.csr_array((z["patch_data"], indices, indptr), shape=shape)
         return CachedSample(
             descriptors=z["descriptors"],
             descriptor_names=z["descriptor_names"],
