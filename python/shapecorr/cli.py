@@ -151,7 +151,7 @@ def precompute_command(ns: argparse.Namespace) -> int:
     return 0 if total.ok else 1
 
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = Path(__file__).resolve().parent / "configs"  # in the wheel; ./configs links here
 
 
 def _config_path(name: str) -> Path:
