@@ -62,13 +62,26 @@ class PrecomputeConfig:
             )
 
 
-def cache_key(vertices: np.ndarray, faces: np.ndarray, config: PrecomputeConfig, gv_range) -> str:
-    """SHA-256 over the mesh arrays, the config, the geometry-vector range and the format."""
+def cache_key(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    config: PrecomputeConfig,
+    gv_range,
+    labels: np.ndarray | None = None,
+    context: dict | None = None,
+) -> str:
+    """SHA-256 over the mesh arrays, the config, the geometry-vector range, the format, and
+    the labels and ``context`` (split, reference, number of classes) when given, so that
+    changed ground truth or a changed split is never served from an old file."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
     h.update(json.dumps(dataclasses.asdict(config), sort_keys=True).encode())
     h.update(repr((None if gv_range is None else float(gv_range), FORMAT_VERSION)).encode())
+    if labels is not None:
+        h.update(np.ascontiguousarray(labels, dtype=np.int64).tobytes())
+    if context is not None:
+        h.update(json.dumps(context, sort_keys=True).encode())
     return h.hexdigest()
 
 

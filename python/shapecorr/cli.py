@@ -171,17 +171,18 @@ def train_command(ns: argparse.Namespace) -> int:
 
     path = _config_path(ns.config)
     net, training = network.load_config(path)
-    overrides = {k: v for k, v in (("epochs", ns.epochs), ("seed", ns.seed), ("lr", ns.lr)) if v}
+    given = (("epochs", ns.epochs), ("seed", ns.seed), ("lr", ns.lr))
+    overrides = {k: v for k, v in given if v is not None}
     if overrides:
         training = dataclasses.replace(training, **overrides)
     cache_dir = Path(ns.cache)
-    if not any(cache_dir.glob("*.npz")):
-        if ns.cache != DEFAULT_CACHE:
-            raise SystemExit(f"no cached samples in {cache_dir}: run `shapecorr precompute` first")
-        print(f"no cache at {cache_dir}: precomputing the built-in synthetic dataset first")
+    if ns.cache == DEFAULT_CACHE and int(os.environ.get("RANK", "0")) == 0:
+        # The built-in default: (finish) precomputing it; files already written are skipped.
         code = main(["precompute", "synthetic", "--out", str(cache_dir), "--jobs", "2"])
         if code:
             return code
+    elif not any(cache_dir.glob("*.npz")):
+        raise SystemExit(f"no cached samples in {cache_dir}: run `shapecorr precompute` first")
     run = Path(ns.out or Path("runs") / path.stem)
     train.train(
         cache_dir,

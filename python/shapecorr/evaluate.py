@@ -61,8 +61,21 @@ def predict_cache(
                 f"{path.name} has labels over {s.meta.get('n_classes')} reference vertices, "
                 f"the model predicts {model.n_classes}"
             )
+        trained = model.cache_meta
+        if s.meta.get("config") != trained["precompute"] or s.meta.get("gv_range") != trained.get(
+            "gv_range"
+        ):
+            raise ValueError(
+                f"{path.name} was precomputed with other settings or another geometry-vector "
+                f"range than the model's training cache (use --gv-range-from and the same "
+                f"descriptors and radius)"
+            )
+        name = s.meta.get("name", path.stem)
+        if name in out:
+            raise ValueError(f"{cache_dir} holds shape {name!r} twice; delete the stale file")
         logp = model.log_probs(s.descriptors, s.descriptor_names, TorchPatchOperator.from_sample(s))
-        out[s.meta.get("name", path.stem)] = (logp.argmax(dim=1).cpu().numpy(), s.labels)
+        if (s.labels >= 0).any():  # a shape without ground truth cannot be scored
+            out[name] = (logp.argmax(dim=1).cpu().numpy(), s.labels)
     if not out:
         raise ValueError(f"no {split} shapes in {cache_dir}")
     return out

@@ -128,10 +128,17 @@ def write_reference(dataset: Dataset, out: Path) -> None:
     """``out/reference/mesh.npz`` (vertices, faces) of the shape the labels index, once, so that
     evaluation needs only the cache (:meth:`Dataset.reference_arrays`)."""
     path = Path(out) / "reference" / "mesh.npz"
+    v, f = dataset.reference_arrays()
     if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            same = z["vertices"].shape == np.shape(v) and np.array_equal(z["vertices"], v)
+            same = same and np.array_equal(z["faces"], f)
+        if not same:
+            raise ValueError(
+                f"{path} holds another reference shape than {dataset.name}'s "
+                f"{dataset.reference}: use another --out folder for another dataset"
+            )
         return
-    arrays = dataset.reference_arrays()
-    v, f = arrays
     if len(v) != dataset.n_classes:
         raise ValueError(
             f"reference {dataset.reference} has {len(v)} vertices but labels index "
@@ -179,16 +186,20 @@ def precompute_dataset(
     for i, sample in enumerate(bar):
         try:
             mesh, v, f = _mesh(sample)
-            key = cache.cache_key(v, f, config, gv_range)
+            labels = sample.labels()
+            context = {
+                "split": sample.split,
+                "reference": dataset.reference,
+                "n_classes": dataset.n_classes,
+            }
+            key = cache.cache_key(v, f, config, gv_range, labels, context)
             path = out / f"{sample.name}-{key[:16]}.npz"
             if path.is_file():
                 report.skipped.append(path.name)
                 continue
             t = time.perf_counter()
             spectrum = _kept_spectrum(_spectrum_path(sample, out, v, f, config))  # range pass
-            arrays = cache.precompute_shape(
-                mesh, sample.labels(), config, gv_range, threads, spectrum
-            )
+            arrays = cache.precompute_shape(mesh, labels, config, gv_range, threads, spectrum)
             meta = {
                 "key": key,
                 "name": sample.name,

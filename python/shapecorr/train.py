@@ -5,8 +5,9 @@ checkpoint after the latest finished epoch), ``model.pt`` (the model after the l
 for ``evaluate`` and ``match``), ``metrics.csv`` (one row per epoch) and, when TensorBoard
 is installed, its event files under ``tb/``. Every file is written atomically, so a killed
 run leaves the previous epoch's files intact, and ``resume=True`` continues from
-``last.pt``: the shuffling order is drawn from (seed, epoch) and the random state that
-dropout uses is saved, so a resumed run ends with the same weights as an uninterrupted one.
+``last.pt``: the shuffling order is drawn from (seed, epoch) and dropout is seeded from
+(seed, epoch, rank), so a resumed run draws what an uninterrupted one would (and, on the
+CPU, ends with bit-identical weights: tested).
 
 Correspondence is classification over the reference shape's vertices: the loss is the
 cross-entropy of the network's logits at every vertex with a known label (label ≥ 0), and
@@ -66,7 +67,7 @@ def load_shapes(
 ) -> tuple[list[Shape], dict]:
     """Every cached sample as a :class:`Shape` on ``device``, and the cache's common meta
     (n_classes, reference, precompute config, gv range). Samples must agree on those."""
-    shapes, meta = [], None
+    shapes, meta, seen = [], None, {}
     for path in cache_files(cache_dir):
         s = cache.read_sample(path)
         common = {k: s.meta.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
@@ -75,10 +76,17 @@ def load_shapes(
             meta = common
         elif common != meta:
             raise ValueError(f"{path.name} was precomputed differently from the rest of the cache")
+        name = s.meta.get("name", path.stem)
+        if name in seen:
+            raise ValueError(
+                f"{path.name} and {seen[name]} both hold shape {name!r}: the mesh changed "
+                f"since an earlier precompute; delete the stale file"
+            )
+        seen[name] = path.name
         x = select_descriptors(s.descriptors, s.descriptor_names, blocks)
         shapes.append(
             Shape(
-                name=s.meta.get("name", path.stem),
+                name=name,
                 split=s.meta.get("split", "train"),
                 x=torch.as_tensor(np.ascontiguousarray(x)).to(device),
                 op=TorchPatchOperator.from_sample(s).to(device),
@@ -171,16 +179,33 @@ def resolve_device(device: str | None) -> torch.device:
     return torch.device(device)
 
 
-def _distributed() -> tuple[int, int]:
-    """(rank, world size) under torchrun, initialising the process group; (0, 1) otherwise."""
+def _distributed(dev: torch.device) -> tuple[int, int]:
+    """(rank, world size) under torchrun, initialising the process group (NCCL for CUDA,
+    gloo for the CPU); (0, 1) otherwise."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return 0, 1
     import torch.distributed as dist
 
     if not dist.is_initialized():
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
     return dist.get_rank(), world
+
+
+def _epoch_seed(seed: int, epoch: int, rank: int) -> int:
+    """The random seed of one rank's epoch (dropout): a function of (seed, epoch, rank) only,
+    so a resumed run draws what an uninterrupted one would, on any number of processes."""
+    return (seed * 1_000_003 + epoch * 1009 + rank) % 2**63
+
+
+def _rank_order(order: list[int], rank: int, world: int) -> list[int]:
+    """Rank ``rank``'s share of an epoch's order, padded by wrapping around so that every
+    rank takes the same number of steps (DistributedDataParallel syncs each one)."""
+    if world <= 1:
+        return order
+    n = len(order)
+    padded = [order[i % n] for i in range(-(-n // world) * world)]
+    return padded[rank::world]
 
 
 def train(
@@ -206,12 +231,16 @@ def train(
     (:class:`OperatorBudget`).
     """
     run = Path(run_dir)
-    rank, world = _distributed()
     dev = resolve_device(device)
+    rank, world = _distributed(dev)
     if world > 1 and dev.type == "cuda":
         dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
         torch.cuda.set_device(dev)
     shapes, meta = load_shapes(cache_dir, network.descriptors, dev)
+    unlabelled = [s.name for s in shapes if not bool((s.labels >= 0).any())]
+    if unlabelled:
+        log(f"skipping {len(unlabelled)} shapes without any known label: {unlabelled[:5]}")
+    shapes = [s for s in shapes if s.name not in unlabelled]
     train_set = [s for s in shapes if s.split == "train"]
     test_set = [s for s in shapes if s.split == "test"]
     if not train_set:
@@ -235,14 +264,17 @@ def train(
     start_epoch = 0
     last = run / "last.pt"
     if resume and last.is_file():
-        ckpt = torch.load(last, map_location=dev, weights_only=False)
-        if ckpt["network"] != asdict(network) or ckpt["train"]["seed"] != training.seed:
-            raise ValueError(f"{last} was written by a different configuration; not resuming")
-        model.load_state_dict(ckpt["model"])
+        ckpt = torch.load(last, map_location="cpu", weights_only=False)
+        same_training = {k: v for k, v in ckpt["train"].items() if k != "epochs"} == {
+            k: v for k, v in asdict(training).items() if k != "epochs"
+        }
+        if ckpt["network"] != asdict(network) or not same_training:
+            raise ValueError(
+                f"{last} was written by a different configuration; not resuming (only "
+                "epochs may change)"
+            )
+        model.load_state_dict(ckpt["model"])  # copied onto the model's device
         optimizer.load_state_dict(ckpt["optimizer"])
-        torch.set_rng_state(ckpt["rng"])
-        if dev.type == "cuda" and ckpt.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state(ckpt["cuda_rng"], dev)
         rows = ckpt["metrics"]
         start_epoch = ckpt["epoch"] + 1
         log(f"resuming {run} after epoch {ckpt['epoch'] + 1}")
@@ -271,9 +303,8 @@ def train(
     for epoch in range(start_epoch, training.epochs):
         t0 = time.perf_counter()
         trained.train()
-        order = _order(len(train_set), training.seed, epoch)
-        if world > 1:  # every rank takes the same number of steps (DDP syncs each one)
-            order = (order * 2)[: -(-len(order) // world) * world][rank::world]
+        torch.manual_seed(_epoch_seed(training.seed, epoch, rank))
+        order = _rank_order(_order(len(train_set), training.seed, epoch), rank, world)
         total, correct, count = 0.0, 0, 0
         bar = tqdm(
             order,
@@ -295,8 +326,15 @@ def train(
             bar.set_postfix(loss=f"{total / count:.3f}", acc=f"{correct / count:.3f}")
             if after_step is not None:
                 after_step(epoch, step)
+        if world > 1:  # the epoch's training metrics over every rank's shapes
+            import torch.distributed as dist
+
+            sums = torch.tensor([total, float(correct), float(count)], dtype=torch.float64)
+            sums = sums.to(dev)  # NCCL reduces CUDA tensors, gloo CPU ones
+            dist.all_reduce(sums)
+            total, correct, count = float(sums[0]), int(sums[1]), int(sums[2])
         test_loss, test_acc = (np.nan, np.nan)
-        if test_set:
+        if test_set and rank == 0:
             test_loss, test_acc = evaluate_shapes(model, test_set, budget)
         row = {
             "epoch": epoch + 1,
@@ -318,8 +356,6 @@ def train(
                 "epoch": epoch,
                 "model": model.state_dict(),
                 "optimizer": optimizer.state_dict(),
-                "rng": torch.get_rng_state(),
-                "cuda_rng": torch.cuda.get_rng_state(dev) if dev.type == "cuda" else None,
                 "metrics": rows,
             }
             _save_atomic(ckpt, last)
