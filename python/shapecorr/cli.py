@@ -227,7 +227,10 @@ DEFAULT_CACHE = "cache/synthetic"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="shapecorr", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="shapecorr",
+        description="Dense correspondence between deformable 3D shapes with geodesic CNNs.",
+    )
     commands = parser.add_subparsers(dest="command", required=True)
     p = commands.add_parser("precompute", help="descriptors, patch operators and labels per shape")
     p.add_argument(
