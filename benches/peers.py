@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -33,56 +32,9 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+from common import load, machine_info  # benches/common.py (the script folder is on sys.path)
 
 import shapecorr_rs as sc
-
-REPO = Path(__file__).resolve().parents[1]
-FAUST_REL = Path("MPI-FAUST") / "training" / "registrations" / "tr_reg_000.ply"
-
-
-def data_root() -> Path:
-    env = os.environ.get("SHAPECORR_DATA")
-    return Path(env) if env else REPO.parent / "shared" / "data"
-
-
-def load(mesh_arg: str | None) -> tuple[sc.Mesh, str]:
-    if mesh_arg is not None:
-        return sc.load_mesh(mesh_arg), str(mesh_arg)
-    path = data_root() / FAUST_REL
-    if path.is_file():
-        return sc.load_mesh(path), str(path)
-    import trimesh
-
-    s = trimesh.creation.icosphere(subdivisions=5, radius=0.7)
-    return sc.Mesh(s.vertices, s.faces), (
-        f"SYNTHETIC icosphere(subdivisions=5, radius=0.7): no FAUST mesh at {path}"
-    )
-
-
-def machine_info() -> dict:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        nproc = len(os.sched_getaffinity(0))
-    except AttributeError:
-        nproc = os.cpu_count()
-    try:
-        load_avg = os.getloadavg()
-    except OSError:
-        load_avg = None
-    return {
-        "nproc": nproc,
-        "cpu_model": model,
-        "load_avg_at_start": load_avg,
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-    }
 
 
 def versions() -> dict:

@@ -55,7 +55,6 @@ import argparse
 import contextlib
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -66,53 +65,15 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from common import load, machine_info  # benches/common.py (the script folder is on sys.path)
 
 import shapecorr_rs as sc
 from shapecorr import spectral
 
-REPO = Path(__file__).resolve().parents[1]
-FAUST_REL = Path("MPI-FAUST") / "training" / "registrations" / "tr_reg_000.ply"
 PIPELINES = ("ours", "pyfm", "diffusionnet")
 STAGES = ("laplacian", "eigen", "hks")
 THREADS = ("all", "1")  # BLAS (and torch) threads: as the environment says, and one
 DN_EPS = 1e-8  # DiffusionNet's identity shift and sigma
-
-
-def data_root() -> Path:
-    env = os.environ.get("SHAPECORR_DATA")
-    return Path(env) if env else REPO.parent / "shared" / "data"
-
-
-def load(mesh_arg: str | None) -> tuple[sc.Mesh, str]:
-    if mesh_arg is not None:
-        return sc.load_mesh(mesh_arg), str(mesh_arg)
-    path = data_root() / FAUST_REL
-    if path.is_file():
-        return sc.load_mesh(path), str(path)
-    import trimesh
-
-    s = trimesh.creation.icosphere(subdivisions=5, radius=0.7)
-    return sc.Mesh(s.vertices, s.faces), (
-        f"SYNTHETIC icosphere(subdivisions=5, radius=0.7): no FAUST mesh at {path}"
-    )
-
-
-def machine_info() -> dict:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "nproc": len(os.sched_getaffinity(0)),
-        "cpu_model": model,
-        "load_avg_at_start": os.getloadavg(),
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-    }
 
 
 def versions() -> dict:

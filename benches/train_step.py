@@ -40,15 +40,10 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 import torch.nn.functional as F
+from common import FAUST_REL, data_root  # benches/common.py (the script folder is on sys.path)
 
 REPO = Path(__file__).resolve().parents[1]
-FAUST_REL = Path("MPI-FAUST") / "training" / "registrations" / "tr_reg_000.ply"
 BLOCK_WIDTHS = {"gv": 150, "hks": 101, "wks": 100, "shot": 544}
-
-
-def data_root() -> Path:
-    env = os.environ.get("SHAPECORR_DATA")
-    return Path(env) if env else REPO.parent / "shared" / "data"
 
 
 def load_inputs(args, blocks):

@@ -1,0 +1,58 @@
+"""What the Python benches share: the FAUST mesh they time (read from the shared data,
+never copied) and a record of the machine they ran on."""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+
+import shapecorr_rs as sc
+from shapecorr.datasets import data_root
+
+FAUST_REL = Path("MPI-FAUST") / "training" / "registrations" / "tr_reg_000.ply"
+
+__all__ = ["FAUST_REL", "data_root", "load", "machine_info"]
+
+
+def load(mesh_arg: str | None) -> tuple[sc.Mesh, str]:
+    """The mesh at ``mesh_arg``, else FAUST ``tr_reg_000``, else a synthetic sphere; and a
+    description that says which."""
+    if mesh_arg is not None:
+        return sc.load_mesh(mesh_arg), str(mesh_arg)
+    path = data_root() / FAUST_REL
+    if path.is_file():
+        return sc.load_mesh(path), str(path)
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=5, radius=0.7)
+    return sc.Mesh(s.vertices, s.faces), (
+        f"SYNTHETIC icosphere(subdivisions=5, radius=0.7): no FAUST mesh at {path}"
+    )
+
+
+def machine_info() -> dict:
+    """CPU model, usable cores, load average at the start, Python and platform."""
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        nproc = len(os.sched_getaffinity(0))
+    except AttributeError:
+        nproc = os.cpu_count()
+    try:
+        load_avg = os.getloadavg()
+    except OSError:
+        load_avg = None
+    return {
+        "nproc": nproc,
+        "cpu_model": model,
+        "load_avg_at_start": load_avg,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+    }
