@@ -94,6 +94,35 @@ def spectral_key(vertices: np.ndarray, faces: np.ndarray, config: PrecomputeConf
     return h.hexdigest()
 
 
+def shape_descriptors(
+    mesh: sc.Mesh,
+    config: PrecomputeConfig,
+    gv_range: float | None = None,
+    threads: int | None = None,
+    spectrum: spectral.Spectrum | None = None,
+) -> tuple[np.ndarray, np.ndarray, spectral.Spectrum]:
+    """The descriptor blocks of ``config`` for one mesh: (V, D) float32, the block name of
+    each column (D,), and the spectrum at unit geodesic diameter they came from."""
+    if spectrum is None:
+        spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
+    spectrum = spectrum.rescaled(mesh.geodesic_diameter())
+    blocks, names = [], []
+    for block in config.descriptors:
+        if block == "gv":
+            if gv_range is None:
+                raise ValueError("the geometry vector needs gv_range, fitted on training shapes")
+            d = spectral.geometry_vector(spectrum, gv_range, config.gv_basis)
+        elif block == "hks":
+            d = spectral.hks(spectrum, config.hks_times)
+        elif block == "wks":
+            d = spectral.wks(spectrum, config.wks_energies)
+        else:
+            d = mesh.shot(config.shot_radius, n_bins=config.shot_bins, threads=threads).descriptors
+        blocks.append(np.asarray(d, dtype=np.float32))
+        names += [block] * d.shape[1]
+    return np.concatenate(blocks, axis=1), np.array(names), spectrum
+
+
 def precompute_shape(
     mesh: sc.Mesh,
     labels: np.ndarray,
@@ -114,23 +143,7 @@ def precompute_shape(
     labels = np.asarray(labels, dtype=np.int64)
     if labels.shape != (mesh.n_vertices,):
         raise ValueError(f"labels must have shape ({mesh.n_vertices},), got {labels.shape}")
-    if spectrum is None:
-        spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
-    spectrum = spectrum.rescaled(mesh.geodesic_diameter())
-    blocks, names = [], []
-    for block in config.descriptors:
-        if block == "gv":
-            if gv_range is None:
-                raise ValueError("the geometry vector needs gv_range, fitted on training shapes")
-            d = spectral.geometry_vector(spectrum, gv_range, config.gv_basis)
-        elif block == "hks":
-            d = spectral.hks(spectrum, config.hks_times)
-        elif block == "wks":
-            d = spectral.wks(spectrum, config.wks_energies)
-        else:
-            d = mesh.shot(config.shot_radius, n_bins=config.shot_bins, threads=threads).descriptors
-        blocks.append(np.asarray(d, dtype=np.float32))
-        names += [block] * d.shape[1]
+    descriptors, names, spectrum = shape_descriptors(mesh, config, gv_range, threads, spectrum)
     op = mesh.patch_operator(
         config.radius,
         n_rho=config.n_rho,
@@ -140,8 +153,8 @@ def precompute_shape(
     )
     m = op.matrix
     return {
-        "descriptors": np.concatenate(blocks, axis=1),
-        "descriptor_names": np.array(names),
+        "descriptors": descriptors,
+        "descriptor_names": names,
         "patch_indptr": m.indptr.astype(np.int32, copy=False),
         "patch_indices": m.indices.astype(np.int32, copy=False),
         "patch_data": m.data.astype(np.float32, copy=False),
@@ -228,6 +241,13 @@ class CachedSample:
         patch = csr_to_torch(self.patch)
         out = (torch.from_numpy(self.descriptors), patch, torch.from_numpy(self.labels))
         return out if device is None else tuple(t.to(device) for t in out)
+
+
+def read_descriptors(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """(descriptors (V, D) float32, descriptor_names (D,), labels (V,) int64, meta) of a
+    cache file, without reading its patch operator."""
+    with np.load(path, allow_pickle=False) as z:
+        return z["descriptors"], z["descriptor_names"], z["labels"], json.loads(str(z["meta"]))
 
 
 def read_sample(path: Path) -> CachedSample:

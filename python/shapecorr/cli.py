@@ -5,10 +5,13 @@
     shapecorr train [--cache CACHE] [--config NAME|FILE] [--out RUN] [--epochs N] [--resume]
     shapecorr evaluate --model RUN/model.pt [--cache CACHE] [--split test|train|all]
     shapecorr match A B --model RUN/model.pt [--out DIR]
+    shapecorr baseline fmap|forest [--cache CACHE] [--out DIR]
+    shapecorr experiment ID|TABLE [--epochs N]; shapecorr report [--results docs/results]
 
 DATASET is ``synthetic`` (the default, generated, no download), ``faust``, ``faust_5k``,
-``tosca``, ``scape`` (read from ``$SHAPECORR_DATA`` or ``../shared/data``), or a folder of
-meshes. Every command defaults to the synthetic dataset and its cache ``cache/synthetic``.
+``tosca``, ``tosca_mixed``, ``tosca_horses``, ``scape`` (read from ``$SHAPECORR_DATA`` or
+``../shared/data``), or a folder of meshes. Every command defaults to the synthetic dataset
+and its cache ``cache/synthetic``.
 """
 
 from __future__ import annotations
@@ -38,21 +41,10 @@ from shapecorr.precompute import (
 
 def load_dataset(name: str) -> datasets.Dataset:
     """A dataset by name, or a folder of meshes by path."""
-    if name == "synthetic":
-        return datasets.synthetic()
-    readers = {
-        "faust": datasets.faust,
-        "faust_5k": datasets.faust_5k,
-        "tosca": datasets.tosca,
-        "scape": datasets.scape,
-    }
-    if name in readers:
-        return readers[name]()
-    if Path(name).is_dir():
-        return datasets.folder(name)
-    raise SystemExit(
-        f"unknown dataset {name!r}: use synthetic, faust, faust_5k, tosca, scape or a folder"
-    )
+    try:
+        return datasets.by_name(name)
+    except KeyError as e:
+        raise SystemExit(e.args[0]) from None
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -204,7 +196,20 @@ def evaluate_command(ns: argparse.Namespace) -> int:
 
     out = Path(ns.out or Path(ns.model).parent / f"eval-{Path(ns.cache).name}")
     split = None if ns.split == "all" else ns.split
-    results = evaluate.evaluate_model(ns.model, ns.cache, out, split=split, device=ns.device)
+    results = evaluate.evaluate_model(
+        ns.model,
+        ns.cache,
+        out,
+        split=split,
+        device=ns.device,
+        refine=ns.refine,
+        dataset=ns.dataset,
+    )
+    _print_results(results, out)
+    return 0
+
+
+def _print_results(results: dict, out: Path) -> None:
     for normaliser, ev in results.items():
         at = {r: float(np.interp(r, ev.thresholds, ev.pooled_curve)) for r in (0.01, 0.05)}
         print(
@@ -213,6 +218,54 @@ def evaluate_command(ns: argparse.Namespace) -> int:
             f"{ev.pooled_mean_error:.4f} ({len(ev.names)} shapes)"
         )
     print(f"results in {out}")
+
+
+def baseline_command(ns: argparse.Namespace) -> int:
+    from shapecorr import baselines, forest
+
+    out = Path(ns.out or Path("runs") / f"{ns.method}-{Path(ns.cache).name}")
+    split = None if ns.split == "all" else ns.split
+    config = forest.ForestConfig(n_trees=ns.trees, min_samples_leaf=ns.min_leaf, seed=ns.seed)
+    try:
+        results = baselines.run_baseline(
+            ns.method,
+            ns.cache,
+            out,
+            split=split,
+            dataset=ns.dataset,
+            n_jobs=ns.jobs,
+            forest_config=config,
+            train_cache=ns.train_cache,
+        )
+    except (ValueError, FileNotFoundError, ImportError) as e:
+        raise SystemExit(f"shapecorr baseline: {e}") from None
+    _print_results(results, out)
+    return 0
+
+
+def experiment_command(ns: argparse.Namespace) -> int:
+    from shapecorr import experiments
+
+    try:
+        chosen = experiments.select(ns.id)
+    except KeyError as e:
+        raise SystemExit(e.args[0]) from None
+    for exp in chosen:
+        if ns.list:
+            cmds = experiments.commands(exp, ns.epochs)
+            print(f"{exp.id}:", "; ".join("shapecorr " + " ".join(c) for c in cmds) or "-")
+            continue
+        dest = experiments.run(exp, ns.results, ns.epochs, execute=not ns.record_only)
+        print(f"{exp.id}: " + (f"recorded in {dest}" if dest else "not implemented"))
+    return 0
+
+
+def report_command(ns: argparse.Namespace) -> int:
+    from shapecorr import experiments
+
+    experiments.report(ns.results, ns.out)
+    out = ns.out or Path(ns.results).parent / "results.md"
+    print(f"report: {out}")
     return 0
 
 
@@ -237,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
         "dataset",
         nargs="?",
         default="synthetic",
-        help="synthetic (default), faust, faust_5k, tosca or a folder",
+        help="synthetic (default), faust, faust_5k, tosca, tosca_mixed, tosca_horses, scape, "
+        "or a folder",
     )
     p.add_argument("--out", default=None, help="cache folder (default: cache/DATASET)")
     p.add_argument(
@@ -278,6 +332,37 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--split", default="test", choices=["test", "train", "all"])
     e.add_argument("--out", default=None, help="results folder (default RUN/eval-CACHE)")
     e.add_argument("--device", default="auto")
+    e.add_argument(
+        "--refine", action="store_true", help="refine each predicted map by ZoomOut (20 → 100)"
+    )
+    e.add_argument("--dataset", default=None, help="meshes for --refine (default: the cache's)")
+
+    b = commands.add_parser("baseline", help="functional maps or a random forest, scored alike")
+    b.add_argument("method", choices=["fmap", "forest"])
+    b.add_argument("--cache", default=DEFAULT_CACHE, help="precompute cache (labels, reference)")
+    b.add_argument("--split", default="test", choices=["test", "train", "all"])
+    b.add_argument("--out", default=None, help="results folder (default runs/METHOD-CACHE)")
+    b.add_argument("--dataset", default=None, help="meshes for fmap (default: the cache's)")
+    b.add_argument("--trees", type=int, default=16, help="forest: number of trees")
+    b.add_argument("--min-leaf", type=int, default=5, help="forest: minimum samples per leaf")
+    b.add_argument("--jobs", type=int, default=None, help="forest: parallel jobs (default all)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--train-cache", default=None, help="forest: train here (default --cache)")
+
+    x = commands.add_parser("experiment", help="run a thesis experiment (or a whole table)")
+    x.add_argument("id", help="an experiment id (t4.1-full, …), a table (4.1 … 4.5, remesh), all")
+    x.add_argument("--epochs", type=int, default=None, help="train this many epochs (shortened)")
+    x.add_argument("--results", default="docs/results", help="where the records go")
+    x.add_argument("--list", action="store_true", help="print the commands, run nothing")
+    x.add_argument(
+        "--record-only",
+        action="store_true",
+        help="record the output of these commands run earlier by hand (runs/ID), run nothing",
+    )
+
+    r = commands.add_parser("report", help="collect the recorded experiments into a report")
+    r.add_argument("--results", default="docs/results")
+    r.add_argument("--out", default=None, help="default: RESULTS/../results.md")
 
     m = commands.add_parser("match", help="correspondence between two meshes with a model")
     m.add_argument("a", help="mesh file A (PLY, OFF, OBJ)")
@@ -295,6 +380,9 @@ def main(argv: list[str] | None = None) -> int:
         "train": train_command,
         "evaluate": evaluate_command,
         "match": match_command,
+        "baseline": baseline_command,
+        "experiment": experiment_command,
+        "report": report_command,
     }
     return commands_by_name[ns.command](ns)
 

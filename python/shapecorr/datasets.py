@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -407,4 +407,32 @@ def synthetic(
     ]
     return Dataset(
         "synthetic", reference=shapes[0].name, n_classes=len(shapes[0].vertices), samples=samples
+    )
+
+
+TOSCA_MIXED_TEST = ("cat2", "cat7", "dog6", "horse6")
+
+
+def by_name(name: str) -> Dataset:
+    """A dataset by name, or a folder of meshes by path; ``KeyError`` for anything else.
+
+    ``synthetic``, ``faust``, ``faust_5k``, ``tosca`` (all shapes for training),
+    ``tosca_mixed`` (the thesis's Table 4.5 split: 2 cats, 1 dog and 1 horse held out,
+    :data:`TOSCA_MIXED_TEST`), ``tosca_horses`` (cats and dogs train, horses test), ``scape``.
+    """
+    readers = {
+        "synthetic": synthetic,
+        "faust": faust,
+        "faust_5k": faust_5k,
+        "tosca": tosca,
+        "tosca_mixed": lambda: replace(tosca(test=TOSCA_MIXED_TEST), name="tosca_mixed"),
+        "tosca_horses": lambda: replace(tosca(test=("horse",)), name="tosca_horses"),
+        "scape": scape,
+    }
+    if name in readers:
+        return readers[name]()
+    if Path(name).is_dir():
+        return folder(name)
+    raise KeyError(
+        f"unknown dataset {name!r}: use synthetic, faust, faust_5k, tosca, scape or a folder"
     )

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import sys
 from dataclasses import dataclass
@@ -91,6 +92,37 @@ def _curve_csv(ev: metrics.Evaluation) -> bytes:
     return buf.getvalue().encode()
 
 
+def write_evaluation(
+    predictions: dict[str, tuple[np.ndarray, np.ndarray]],
+    cache_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    label: str,
+    summary: dict,
+    *,
+    threads: int | None = None,
+) -> dict[str, metrics.Evaluation]:
+    """Score ``predictions`` (name → (predicted reference vertex, labels)) against the
+    reference geodesics of ``cache_dir``; write ``evaluation.json`` (``summary`` plus one
+    entry per normaliser) and the curves to ``out_dir``; return normaliser → evaluation."""
+    ref = reference_mesh(cache_dir)
+    geodesics = metrics.ReferenceGeodesics.from_mesh(
+        ref, Path(cache_dir) / "geodesics", threads=threads
+    )
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    summary = {"method": label, "cache": str(cache_dir), **summary}
+    for normaliser in NORMALISERS:
+        ev = metrics.evaluate(predictions, geodesics, normaliser)
+        results[normaliser] = ev
+        summary[normaliser] = ev.to_dict()
+        cache.write_atomic_bytes(out / f"curve_{normaliser}.csv", _curve_csv(ev))
+        split = summary.get("split")
+        metrics.plot_curves({label: ev}, out / f"curve_{normaliser}.png", title=f"{label}, {split}")
+    cache.write_atomic_bytes(out / "evaluation.json", json.dumps(summary, indent=1).encode())
+    return results
+
+
 def evaluate_model(
     model_path: str | os.PathLike,
     cache_dir: str | os.PathLike,
@@ -100,30 +132,24 @@ def evaluate_model(
     label: str | None = None,
     device: str | None = None,
     threads: int | None = None,
+    refine: bool = False,
+    dataset=None,
 ) -> dict[str, metrics.Evaluation]:
     """Score the model at ``model_path`` on the ``split`` shapes of ``cache_dir``; write the
-    results to ``out_dir`` and return normaliser → :class:`metrics.Evaluation`."""
+    results to ``out_dir`` and return normaliser → :class:`metrics.Evaluation`.
+
+    With ``refine`` every predicted map is refined by ZoomOut (:func:`fmaps.refine_p2p`);
+    that needs the meshes, read from ``dataset`` (default: the one the cache names).
+    """
     model = TrainedModel.load(model_path, device)
     predictions = predict_cache(model, cache_dir, split)
-    ref = reference_mesh(cache_dir)
-    geodesics = metrics.ReferenceGeodesics.from_mesh(
-        ref, Path(cache_dir) / "geodesics", threads=threads
-    )
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    name = label or Path(model_path).parent.name
-    results = {}
-    summary = {"model": str(model_path), "cache": str(cache_dir), "split": split}
-    for normaliser in NORMALISERS:
-        ev = metrics.evaluate(predictions, geodesics, normaliser)
-        results[normaliser] = ev
-        summary[normaliser] = ev.to_dict()
-        cache.write_atomic_bytes(out / f"curve_{normaliser}.csv", _curve_csv(ev))
-        metrics.plot_curves({name: ev}, out / f"curve_{normaliser}.png", title=f"{name}, {split}")
-    import json
+    if refine:
+        from shapecorr import baselines
 
-    cache.write_atomic_bytes(out / "evaluation.json", json.dumps(summary, indent=1).encode())
-    return results
+        predictions = baselines.zoomout_predictions(predictions, cache_dir, dataset)
+    name = label or Path(model_path).parent.name
+    summary = {"model": str(model_path), "split": split, "refine": "zoomout" if refine else None}
+    return write_evaluation(predictions, cache_dir, out_dir, name, summary, threads=threads)
 
 
 @dataclass(frozen=True)

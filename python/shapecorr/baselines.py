@@ -1,0 +1,205 @@
+"""The thesis's non-learned and classical baselines run on a precompute cache, scored the
+same way as the network (:func:`shapecorr.evaluate.write_evaluation`):
+
+- ``fmap``: functional maps + ICP + ZoomOut from each shape into the reference
+  (:mod:`shapecorr.fmaps`), on HKS + WKS of each shape's own spectrum;
+- ``forest``: a random forest on the cached per-vertex descriptors of the training shapes
+  (:mod:`shapecorr.forest`).
+
+Both read labels and the reference from the cache; the functional maps also need each
+shape's mesh, which comes from the dataset the cache was precomputed from.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from shapecorr import cache, datasets, fmaps, forest
+from shapecorr.evaluate import write_evaluation
+from shapecorr.train import cache_files
+
+
+def _cached(cache_dir, split: str | None):
+    """(path, descriptors, names, labels, meta) of each cached shape of ``split``."""
+    out = []
+    for path in cache_files(cache_dir):
+        d, names, labels, meta = cache.read_descriptors(path)
+        if split is None or meta.get("split") == split:
+            out.append((path, d, names, labels, meta))
+    if not out:
+        raise ValueError(f"no {split or ''} shapes in {cache_dir}")
+    return out
+
+
+def _reference_arrays(cache_dir) -> tuple[np.ndarray, np.ndarray]:
+    path = Path(cache_dir) / "reference" / "mesh.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: re-run `shapecorr precompute` into it")
+    with np.load(path, allow_pickle=False) as z:
+        return z["vertices"], z["faces"]
+
+
+def _meshes(cache_dir, sizes: dict[str, int], dataset) -> dict[str, tuple]:
+    """name → (vertices, faces) for the cached shapes ``sizes`` (name → vertex count), from
+    ``dataset`` (a :class:`datasets.Dataset`, a name or a folder; default: the one the
+    cache was precomputed from). A shape whose vertex count differs from the cache's
+    raises ``ValueError``: the dataset is not the one the cache was made from."""
+    if dataset is None:
+        dataset = _cached(cache_dir, None)[0][4].get("dataset")
+    if not isinstance(dataset, datasets.Dataset):
+        try:
+            dataset = datasets.by_name(dataset)
+        except KeyError:
+            raise ValueError(
+                f"the cache was precomputed from {dataset!r}, which cannot be opened by name: "
+                f"pass the dataset (a name or the folder of meshes)"
+            ) from None
+    by_name = {s.name: s for s in dataset.samples}
+    missing = [n for n in sizes if n not in by_name]
+    if missing:
+        raise ValueError(f"dataset {dataset.name} has no shapes {missing[:5]} of the cache")
+    out = {}
+    for name, n in sizes.items():
+        v, f = by_name[name].arrays()
+        if len(v) != n:
+            raise ValueError(
+                f"{name} has {len(v)} vertices in dataset {dataset.name} but {n} in "
+                f"{cache_dir}: pass the dataset the cache was precomputed from"
+            )
+        out[name] = (v, f)
+    return out
+
+
+def _reference_descriptors(cache_dir, shapes, blocks: tuple[str, ...]) -> np.ndarray:
+    """The reference shape's cached descriptor columns of ``blocks``; computed with the
+    cache's settings when the reference is not one of the cached shapes (FAUST_5k)."""
+    meta = shapes[0][4]
+    for _, d, names, _, m in _cached(cache_dir, None):
+        if m.get("name") == meta.get("reference"):
+            return d[:, np.isin(names, blocks)]
+    import shapecorr_rs as sc
+
+    config = cache.PrecomputeConfig(**{**meta["config"], "descriptors": list(blocks)})
+    d, _, _ = cache.shape_descriptors(sc.Mesh(*_reference_arrays(cache_dir)), config)
+    return d
+
+
+def fmap_predictions(
+    cache_dir,
+    config: fmaps.FmapConfig,
+    split: str | None = "test",
+    dataset=None,
+    descriptors: tuple[str, ...] = ("hks", "shot"),
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """name → (point map into the reference, labels) by functional maps on the cached
+    ``descriptors`` of each shape and of the reference.
+
+    The default HKS + SHOT: HKS (like WKS) is blind to the left–right symmetry of a body,
+    so on FAUST half the maps came out mirrored; SHOT's local frames tell the sides apart
+    (``docs/baselines.md``). The geometry vector is left out: it is unstable between
+    shapes and made the maps worse.
+    """
+    shapes = [s for s in _cached(cache_dir, split) if (s[3] >= 0).any()]
+    blocks = tuple(descriptors)
+    for _, _, names, _, meta in shapes:
+        if not np.isin(blocks, names).all():
+            raise ValueError(f"{meta['name']} lacks some of the descriptors {blocks}")
+    meshes = _meshes(cache_dir, {s[4]["name"]: len(s[3]) for s in shapes}, dataset)
+    target = fmaps.Basis.from_arrays(*_reference_arrays(cache_dir), config.n_eigen)
+    desc_t = _reference_descriptors(cache_dir, shapes, blocks).astype(np.float64)
+    out = {}
+    for _, d, names, labels, meta in tqdm(shapes, desc="functional maps", unit="shape"):
+        source = fmaps.Basis.from_arrays(*meshes[meta["name"]], config.n_eigen)
+        desc_s = d[:, np.isin(names, blocks)].astype(np.float64)
+        out[meta["name"]] = (fmaps.match(source, target, desc_s, desc_t, config), labels)
+    return out
+
+
+def zoomout_predictions(
+    predictions: dict[str, tuple[np.ndarray, np.ndarray]],
+    cache_dir,
+    dataset=None,
+    k_start: int = 20,
+    k_final: int = 100,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The same predictions, each refined by ZoomOut from k_start to k_final."""
+    meshes = _meshes(cache_dir, {n: len(lab) for n, (_, lab) in predictions.items()}, dataset)
+    target = fmaps.Basis.from_arrays(*_reference_arrays(cache_dir), k_final)
+    out = {}
+    for name, (p2p, labels) in tqdm(predictions.items(), desc="ZoomOut", unit="shape"):
+        source = fmaps.Basis.from_arrays(*meshes[name], k_final)
+        out[name] = (fmaps.refine_p2p(p2p, source, target, k_start, k_final), labels)
+    return out
+
+
+def forest_predictions(
+    cache_dir,
+    config: forest.ForestConfig,
+    split: str | None = "test",
+    descriptors: tuple[str, ...] | None = None,
+    n_jobs: int | None = None,
+    train_cache=None,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """name → (predicted reference vertex, labels) by a forest trained on the ``train``
+    shapes of ``train_cache`` (default: ``cache_dir``) on the cached ``descriptors``
+    (default: all of them), scored on the ``split`` shapes of ``cache_dir``."""
+    train = _cached(train_cache or cache_dir, "train")
+    names = train[0][2]
+    cols = np.ones(len(names), bool) if descriptors is None else np.isin(names, descriptors)
+    if not cols.any():
+        raise ValueError(f"the cache has none of the descriptors {descriptors}")
+    x = np.concatenate([s[1][:, cols] for s in train])
+    y = np.concatenate([s[3] for s in train])
+    ref_vertices, _ = _reference_arrays(cache_dir)
+    model = forest.DescriptorForest(config, n_jobs=n_jobs).fit(x, y, ref_vertices)
+    del x, y
+    out = {}
+    for _, d, shape_names, labels, meta in _cached(cache_dir, split):
+        if not np.array_equal(shape_names, names):
+            raise ValueError(f"{meta['name']} has other descriptors than the training shapes")
+        if (labels >= 0).any():
+            out[meta["name"]] = (model.predict(d[:, cols]), labels)
+    return out
+
+
+def run_baseline(
+    method: str,
+    cache_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    split: str | None = "test",
+    dataset=None,
+    n_jobs: int | None = None,
+    fmap_config: fmaps.FmapConfig | None = None,
+    forest_config: forest.ForestConfig | None = None,
+    train_cache=None,
+):
+    """Run ``method`` (``fmap`` or ``forest``) on ``cache_dir`` and write its evaluation to
+    ``out_dir``; returns normaliser → :class:`shapecorr.metrics.Evaluation`. The forest
+    trains on the training shapes of ``train_cache`` (default ``cache_dir``)."""
+    fmap_config = fmap_config or fmaps.FmapConfig()
+    forest_config = forest_config or forest.ForestConfig()
+    t0 = time.perf_counter()
+    if method == "fmap":
+        predictions = fmap_predictions(cache_dir, fmap_config, split, dataset)
+        settings = asdict(fmap_config)
+    elif method == "forest":
+        predictions = forest_predictions(
+            cache_dir, forest_config, split, n_jobs=n_jobs, train_cache=train_cache
+        )
+        settings = {**asdict(forest_config), "train_cache": str(train_cache or cache_dir)}
+    else:
+        raise ValueError(f"unknown baseline {method!r}: use fmap or forest")
+    summary = {
+        "baseline": method,
+        "settings": settings,
+        "split": split,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    return write_evaluation(predictions, cache_dir, out_dir, method, summary)

@@ -1,0 +1,449 @@
+"""The thesis's experiments (its Tables 4.1–4.5 and the remeshing test) as named runs, and
+``shapecorr report``, which sets our numbers beside the thesis's.
+
+Every experiment is a short chain of the same commands a user types (``precompute``,
+``train``, ``evaluate``, ``baseline``), run by ``shapecorr experiment ID`` (or a whole
+table, ``shapecorr experiment 4.2``). Its record lands in ``docs/results/ID/``:
+``evaluation.json`` (the scores, from ``evaluate`` or ``baseline``), the curves, the
+training ``metrics.csv`` for learned methods and ``run.json`` (the commands, the epochs run
+against the epochs configured, wall time, machine, git commit). ``shapecorr report``
+reads those folders only, so every number in ``docs/results.md`` names the run behind it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from shapecorr import cache, metrics
+
+FAUST_TEST = "FAUST registrations, 80 train / 20 test, reference tr_reg_000"
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One row of a thesis table.
+
+    method: ``train`` (a network config), ``fmap``, ``forest`` or ``blended`` (not
+    implemented); dataset: what is precomputed and trained on; test_dataset: where it is
+    scored (FAUST_5k: the remeshed test); thesis: the thesis's exact-match accuracy (%).
+    """
+
+    id: str
+    table: str
+    row: str
+    method: str
+    thesis: float | None
+    config: str | None = None
+    dataset: str = "faust"
+    test_dataset: str | None = None
+    refine: bool = False
+    note: str = ""
+    same_as: str | None = None  # a row that shows another experiment's record
+
+    @property
+    def scored_on(self) -> str:
+        return self.test_dataset or self.dataset
+
+
+EXPERIMENTS: tuple[Experiment, ...] = (
+    # Table 4.1: methods, one class (FAUST)
+    Experiment("t4.1-blended", "4.1", "Blended maps", "blended", 6.78),
+    Experiment("t4.1-fmap", "4.1", "Functional map (+ ICP, ZoomOut)", "fmap", 31.23),
+    Experiment("t4.1-forest", "4.1", "Random forest", "forest", 18.67),
+    Experiment("t4.1-gcnn3", "4.1", "GCNN3", "train", 60.27, config="gcnn3"),
+    Experiment("t4.1-full", "4.1", "Our method (full model)", "train", 73.61, config="full"),
+    Experiment(
+        "t4.1-full-zoomout",
+        "4.1",
+        "Full model + ZoomOut refinement",
+        "train",
+        None,
+        config="full",
+        refine=True,
+        note="not in the thesis",
+    ),
+    # Table 4.2: techniques
+    Experiment("t4.2-full", "4.2", "Complete model", "train", 73.61, "full", same_as="t4.1-full"),
+    Experiment(
+        "t4.2-no-md",
+        "4.2",
+        "No multiple descriptors",
+        "train",
+        69.56,
+        config="no_multiple_descriptors",
+    ),
+    Experiment("t4.2-no-concat", "4.2", "No concatenating layer", "train", 67.48, "no_concat"),
+    Experiment(
+        "t4.2-no-both",
+        "4.2",
+        "No concatenating layer & multiple descriptors",
+        "train",
+        60.89,
+        config="no_concat_no_multiple_descriptors",
+    ),
+    # Table 4.3: architecture
+    Experiment(
+        "t4.3-full",
+        "4.3",
+        "Complete model (3 combined GC layers)",
+        "train",
+        73.61,
+        config="full",
+        same_as="t4.1-full",
+    ),
+    Experiment("t4.3-gc2", "4.3", "2 combined GC layers", "train", 56.22, config="gc2"),
+    Experiment("t4.3-gc1", "4.3", "1 combined GC layer", "train", 40.09, config="gc1"),
+    Experiment("t4.3-input-linear", "4.3", "Input linear layer", "train", 73.59, "input_linear"),
+    Experiment(
+        "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
+    ),
+    # Table 4.5: several classes (TOSCA cats, dogs, horses; 251-d input)
+    Experiment("t4.5-fmap", "4.5", "Functional map", "fmap", 30.22, dataset="tosca_mixed"),
+    Experiment("t4.5-forest", "4.5", "Random forest", "forest", 17.29, dataset="tosca_mixed"),
+    Experiment("t4.5-gcnn3", "4.5", "GCNN3", "train", 45.23, config="gcnn3", dataset="tosca_mixed"),
+    Experiment(
+        "t4.5-full", "4.5", "Our method", "train", 60.82, config="tosca", dataset="tosca_mixed"
+    ),
+    Experiment(
+        "t4.5-horses",
+        "4.5",
+        "Our method, trained on cats + dogs, tested on horses",
+        "train",
+        None,
+        config="tosca",
+        dataset="tosca_horses",
+        note="the thesis describes this task but gives no number",
+    ),
+    # Robustness: trained on the registrations, scored on FAUST_5k
+    Experiment(
+        "remesh-full",
+        "remesh",
+        "Full model, tested on FAUST_5k",
+        "train",
+        None,
+        config="full",
+        test_dataset="faust_5k",
+    ),
+    Experiment(
+        "remesh-forest",
+        "remesh",
+        "Random forest, tested on FAUST_5k",
+        "forest",
+        None,
+        test_dataset="faust_5k",
+    ),
+    Experiment(
+        "remesh-fmap",
+        "remesh",
+        "Functional map on FAUST_5k",
+        "fmap",
+        None,
+        test_dataset="faust_5k",
+    ),
+)
+
+TABLES = {
+    "4.1": "Table 4.1: methods on one class (FAUST)",
+    "4.2": "Table 4.2: techniques",
+    "4.3": "Table 4.3: architecture",
+    "4.4": "Table 4.4: training length against accuracy and time",
+    "4.5": "Table 4.5: several classes (TOSCA cats, dogs, horses)",
+    "remesh": "Robustness: trained on FAUST registrations, tested on FAUST_5k (remeshed)",
+}
+
+
+def select(key: str) -> list[Experiment]:
+    """Experiments by id or by table (``4.2``, ``remesh``); ``all`` for every one."""
+    by_id = {e.id: e for e in EXPERIMENTS}
+    chosen = [e for e in EXPERIMENTS if key in ("all", e.id, e.table)]
+    chosen = list({(by_id[e.same_as] if e.same_as else e).id: None for e in chosen})
+    chosen = [by_id[i] for i in chosen]
+    if not chosen:
+        ids = ", ".join(e.id for e in EXPERIMENTS)
+        raise KeyError(f"no experiment or table {key!r}; tables {', '.join(TABLES)}; ids {ids}")
+    return chosen
+
+
+def machine() -> dict:
+    """Where a run ran: CPU, cores, GPU (when torch sees one), Python."""
+    info = {"cores": os.cpu_count(), "python": platform.python_version(), "cpu": "unknown"}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            info["gpu"] = torch.cuda.get_device_name(0)
+    except ImportError:
+        pass
+    return info
+
+
+def _git_commit() -> str | None:
+    """The checkout's commit, with ``-dirty`` when tracked files have changed since."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        changed = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        return head + ("-dirty" if changed else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def _configured_epochs(config: str) -> int:
+    from shapecorr import network
+    from shapecorr.cli import _config_path
+
+    return network.load_config(_config_path(config))[1].epochs
+
+
+def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[list[str]]:
+    """The ``shapecorr`` command lines an experiment runs, in order: precompute (only into
+    an empty cache folder), then train + evaluate or the baseline."""
+    if exp.method == "blended":
+        return []
+    cmds, train_cache = [], f"cache/{exp.dataset}"
+    if not _has_samples(train_cache):
+        cmds.append(["precompute", exp.dataset, "--out", train_cache, "--jobs", str(jobs)])
+    test_cache = train_cache
+    if exp.test_dataset:
+        test_cache = f"cache/{exp.test_dataset}"
+        if not _has_samples(test_cache):
+            cmds.append(
+                ["precompute", exp.test_dataset, "--out", test_cache, "--jobs", str(jobs)]
+                + ["--gv-range-from", train_cache]
+            )
+    out = f"runs/{exp.id}"
+    if exp.method == "train":
+        run = f"runs/{exp.dataset}-{exp.config}"  # shared by rows that train the same model
+        train = ["train", "--cache", train_cache, "--config", exp.config, "--out", run, "--resume"]
+        cmds.append(train + ([] if epochs is None else ["--epochs", str(epochs)]))
+        evaluate = ["evaluate", "--model", f"{run}/model.pt", "--cache", test_cache, "--out", out]
+        cmds.append(evaluate + (["--refine"] if exp.refine else []))
+    else:
+        baseline = ["baseline", exp.method, "--cache", test_cache, "--out", out]
+        if exp.method == "forest" and test_cache != train_cache:
+            baseline += ["--train-cache", train_cache]
+        cmds.append(baseline)
+    return cmds
+
+
+def _has_samples(cache_dir: str) -> bool:
+    """A cache folder already filled is used as it is (train and evaluate check that its
+    settings match); an empty or missing one is precomputed first."""
+    return any(Path(cache_dir).glob("*.npz"))
+
+
+def run(
+    exp: Experiment,
+    results: str | os.PathLike = "docs/results",
+    epochs: int | None = None,
+    execute: bool = True,
+) -> Path | None:
+    """Run one experiment and record it under ``results/ID``; None for one not implemented.
+
+    With ``execute=False`` nothing is run: the output of an earlier run of the same
+    commands (``runs/ID``) is recorded, for a run started by hand."""
+    from shapecorr.cli import main
+
+    if exp.method == "blended":
+        return None
+    t0 = time.time()
+    done = []
+    for cmd in commands(exp, epochs):
+        if execute:
+            code = main(cmd)
+            if code:
+                raise RuntimeError(f"`shapecorr {' '.join(cmd)}` failed with exit code {code}")
+        done.append("shapecorr " + " ".join(cmd))
+    evaluation = Path(f"runs/{exp.id}") / "evaluation.json"
+    if not evaluation.is_file():
+        raise FileNotFoundError(f"{evaluation} is missing: run the experiment first")
+    dest = Path(results) / exp.id
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in Path(f"runs/{exp.id}").iterdir():
+        if f.is_file() and f.suffix in (".json", ".csv", ".png"):
+            shutil.copyfile(f, dest / f.name)
+    seconds = time.time() - t0
+    if not execute:  # the baseline's own timing, or the training log's
+        seconds = json.loads(evaluation.read_text()).get("seconds", 0.0)
+    record = {
+        "experiment": exp.id,
+        "commands": done,
+        "recorded_after_the_run": not execute,
+        "seconds": round(seconds, 1),
+        "machine": machine(),
+        "commit": _git_commit(),
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    if exp.method == "train":
+        metrics_csv = Path(f"runs/{exp.dataset}-{exp.config}/metrics.csv")
+        shutil.copyfile(metrics_csv, dest / "metrics.csv")
+        rows = _metrics_rows(metrics_csv)
+        record["epochs_run"] = len(rows)
+        record["epochs_configured"] = _configured_epochs(exp.config)
+        record["training_seconds"] = round(sum(float(r["seconds"]) for r in rows), 1)
+    cache.write_atomic_bytes(dest / "run.json", json.dumps(record, indent=1).encode())
+    return dest
+
+
+def _metrics_rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@dataclass(frozen=True)
+class Result:
+    """What the report needs of a recorded run."""
+
+    accuracy: float  # exact matches, %
+    within_005: float  # % within 0.05 √area
+    mean_error: float  # ÷ √area
+    evaluation: metrics.Evaluation
+    run: dict
+
+
+def load_result(folder: Path) -> Result | None:
+    path = folder / "evaluation.json"
+    if not path.is_file():
+        return None
+    ev = metrics.Evaluation.from_json(json.dumps(json.loads(path.read_text())["sqrt_area"]))
+    run_json = folder / "run.json"
+    record = json.loads(run_json.read_text()) if run_json.is_file() else {}
+    within = float(np.interp(0.05, ev.thresholds, ev.pooled_curve))
+    return Result(100 * ev.pooled_accuracy, 100 * within, ev.pooled_mean_error, ev, record)
+
+
+def _row_status(exp: Experiment, r: Result | None) -> str:
+    if exp.method == "blended":
+        return "not implemented (see below)"
+    if r is None:
+        return "not run yet: `shapecorr experiment " + (exp.same_as or exp.id) + "`"
+    bits = []
+    if "epochs_run" in r.run:
+        short = r.run["epochs_run"] < r.run.get("epochs_configured", 0)
+        bits.append(
+            f"{r.run['epochs_run']}/{r.run['epochs_configured']} epochs"
+            + (" (**shortened**)" if short else "")
+        )
+    m = r.run.get("machine", {})
+    if m:
+        bits.append(m.get("gpu") or f"CPU, {m.get('cores')} cores")
+    seconds = r.run.get("training_seconds", r.run.get("seconds"))
+    if seconds is not None:
+        bits.append(f"{seconds / 3600:.2f} h" if seconds >= 360 else f"{seconds:.0f} s")
+    if exp.same_as:
+        bits.append(f"record of {exp.same_as}")
+    else:
+        bits.append(f"[record]({exp.id}/run.json)")
+    return ", ".join(bits)
+
+
+def _fmt(x: float | None, digits: int = 2) -> str:
+    return "–" if x is None else f"{x:.{digits}f}"
+
+
+def report(
+    results: str | os.PathLike = "docs/results", out: str | os.PathLike | None = None
+) -> str:
+    """``docs/results.md``: for each table, the thesis's number beside ours, how each run
+    was made, and the Princeton curves of the recorded runs."""
+    results = Path(results)
+    out = Path(out or results.parent / "results.md")
+    lines = [
+        "# Results beside the thesis",
+        "",
+        "Written by `shapecorr report` from the run records in "
+        f"`{results.as_posix()}/` (one folder per experiment, each with the commands that "
+        "made it). Accuracy is the fraction of test vertices mapped to exactly the true "
+        "reference vertex, pooled over the test shapes, as in the thesis. The curves and "
+        "mean errors are geodesic on the reference, divided by the square root of its area "
+        "(Princeton protocol).",
+        "",
+    ]
+    for table, title in TABLES.items():
+        lines += [f"## {title}", ""]
+        if table == "4.4":
+            lines += _training_length(results)
+            continue
+        lines += [
+            "| Row | Thesis (%) | Ours (%) | Ours − thesis | ≤ 0.05 √area (%) | Mean error | Run |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        curves = {}
+        for exp in EXPERIMENTS:
+            if exp.table != table:
+                continue
+            r = load_result(results / (exp.same_as or exp.id))
+            ours = None if r is None else r.accuracy
+            gap = None if ours is None or exp.thesis is None else ours - exp.thesis
+            row = exp.row + (f" ({exp.note})" if exp.note else "")
+            lines.append(
+                f"| {row} | {_fmt(exp.thesis)} | {_fmt(ours)} | {_fmt(gap)} | "
+                f"{_fmt(None if r is None else r.within_005, 1)} | "
+                f"{_fmt(None if r is None else r.mean_error, 3)} | {_row_status(exp, r)} |"
+            )
+            if r is not None:
+                curves[exp.row] = r.evaluation
+        lines.append("")
+        if curves:
+            png = results / f"table_{table}_curves.png"
+            metrics.plot_curves(curves, png, title=title)
+            lines += [f"![{title}]({png.relative_to(out.parent).as_posix()})", ""]
+    lines += [
+        "## Notes",
+        "",
+        "- **Blended intrinsic maps** (Kim et al. 2011) are not implemented: they need "
+        "conformal (Möbius) flattening of every pair and a blending step, several days of "
+        "work of their own, and no maintained Python implementation exists to install.",
+        "- Runs marked **shortened** stopped before the configured epochs (CPU only); their "
+        "numbers are not comparable with the thesis's 100-epoch runs.",
+        "- Reproduce any row with the command in its `run.json`, or `shapecorr experiment ID`.",
+        "",
+    ]
+    text = "\n".join(lines)
+    cache.write_atomic_bytes(out, text.encode())
+    return text
+
+
+def _training_length(results: Path) -> list[str]:
+    """Table 4.4 from the full model's per-epoch log: accuracy and time against epochs."""
+    path = results / "t4.1-full" / "metrics.csv"
+    lines = [
+        "The thesis varies its 'test epochs' × 'training epochs' (50 or 100 each) on a K80: "
+        "50 × 50 69.50 % (6 h), 50 × 100 73.61 % (10 h; its text says 72.66 %), 100 × 50 "
+        "71.45 % (11 h), 100 × 100 73.14 % (20 h). Ours: the full model's test accuracy "
+        "after each epoch and the training time so far, from its `metrics.csv`:",
+        "",
+    ]
+    if not path.is_file():
+        return lines + ["Not run yet: `shapecorr experiment t4.1-full`.", ""]
+    rows = _metrics_rows(path)
+    lines += ["| Epoch | Test accuracy (%) | Wall time (h) |", "|---|---|---|"]
+    total = 0.0
+    for r in rows:
+        total += float(r["seconds"])
+        acc = 100 * float(r["test_accuracy"])
+        lines.append(f"| {r['epoch']} | {acc:.2f} | {total / 3600:.2f} |")
+    return lines + [""]

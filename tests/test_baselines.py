@@ -1,0 +1,114 @@
+"""Baselines, experiments and the report end to end on a small synthetic cache (CPU)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("sklearn")
+
+from shapecorr import (  # noqa: E402
+    baselines,
+    cache,
+    datasets,
+    evaluate,
+    experiments,
+    fmaps,
+    forest,
+    metrics,
+)
+from shapecorr.precompute import precompute_dataset  # noqa: E402
+
+N_VERTICES = 1000
+FMAP = fmaps.FmapConfig(k=20, zoomout_to=50, n_eigen=50)
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    return datasets.synthetic(n_shapes=6, n_test=2, n_vertices=N_VERTICES, seed=5)
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory, dataset):
+    out = tmp_path_factory.mktemp("cache")
+    config = cache.PrecomputeConfig(n_eigen=60, radius=0.03)
+    report = precompute_dataset(dataset, out, config, progress=False)
+    assert report.ok, report.summary()
+    return out
+
+
+def test_functional_maps_baseline_scores_well(cache_dir, dataset, tmp_path):
+    results = baselines.run_baseline(
+        "fmap", cache_dir, tmp_path / "fmap", dataset=dataset, fmap_config=FMAP
+    )
+    ev = results["sqrt_area"]
+    assert len(ev.names) == 2
+    assert ev.pooled_accuracy > 50 / N_VERTICES  # chance is 1 / N
+    assert ev.pooled_mean_error < 0.1
+    record = json.loads((tmp_path / "fmap" / "evaluation.json").read_text())
+    assert record["baseline"] == "fmap" and record["settings"]["k"] == 20
+    assert (tmp_path / "fmap" / "curve_sqrt_area.png").is_file()
+
+
+def test_forest_baseline_scores_above_chance(cache_dir, tmp_path):
+    config = forest.ForestConfig(n_trees=4, min_samples_leaf=2)
+    results = baselines.run_baseline(
+        "forest", cache_dir, tmp_path / "forest", forest_config=config, n_jobs=1
+    )
+    assert results["sqrt_area"].pooled_accuracy > 20 / N_VERTICES
+
+
+def test_zoomout_refines_noisy_predictions(cache_dir, dataset):
+    rng = np.random.default_rng(0)
+    noisy = {}
+    for path in sorted(cache_dir.glob("*.npz")):
+        _, _, labels, meta = cache.read_descriptors(path)
+        if meta["split"] == "test":
+            p = labels.copy()
+            hit = rng.random(len(p)) < 0.3  # 30 % of the vertices sent anywhere
+            p[hit] = rng.integers(0, N_VERTICES, hit.sum())
+            noisy[meta["name"]] = (p, labels)
+    refined = baselines.zoomout_predictions(noisy, cache_dir, dataset, k_start=10, k_final=50)
+    geo = metrics.ReferenceGeodesics.from_mesh(evaluate.reference_mesh(cache_dir))
+    before = metrics.evaluate(noisy, geo).pooled_mean_error
+    after = metrics.evaluate(refined, geo).pooled_mean_error
+    assert after < 0.5 * before, (before, after)
+
+
+def test_a_dataset_other_than_the_caches_is_refused(cache_dir):
+    other = datasets.synthetic(n_shapes=6, n_test=2, n_vertices=1200, seed=5)
+    with pytest.raises(ValueError, match="vertices"):
+        baselines.fmap_predictions(cache_dir, FMAP, dataset=other)
+
+
+def test_experiment_rows_and_report(cache_dir, dataset, tmp_path, monkeypatch):
+    # every table but 4.4 lists its rows; rows that show another's record run it once
+    ids = [e.id for e in experiments.select("4.2")]
+    assert ids[0] == "t4.1-full" and "t4.2-full" not in ids
+    with pytest.raises(KeyError):
+        experiments.select("4.9")
+    cmds = experiments.commands(experiments.select("remesh-forest")[0])
+    assert cmds[-1][-2:] == ["--train-cache", "cache/faust"]
+
+    # record a functional-map run made by hand and report it
+    monkeypatch.chdir(tmp_path)
+    baselines.run_baseline("fmap", cache_dir, "runs/t4.1-fmap", dataset=dataset, fmap_config=FMAP)
+    exp = experiments.select("t4.1-fmap")[0]
+    dest = experiments.run(exp, "docs/results", execute=False)
+    run = json.loads((dest / "run.json").read_text())
+    assert run["recorded_after_the_run"] and run["commands"][-1].startswith("shapecorr baseline")
+    text = experiments.report("docs/results")
+    row = next(line for line in text.splitlines() if line.startswith("| Functional map"))
+    ours = json.loads((dest / "evaluation.json").read_text())["sqrt_area"]["pooled"]["accuracy"]
+    assert f"| 31.23 | {100 * ours:.2f} |" in row
+    assert "not run yet" in next(
+        line for line in text.splitlines() if line.startswith("| Random forest")
+    )
+    assert (tmp_path / "docs" / "results.md").read_text() == text
+    shutil.rmtree(tmp_path / "runs")
+    with pytest.raises(FileNotFoundError):
+        experiments.run(exp, "docs/results", execute=False)

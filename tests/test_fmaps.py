@@ -1,0 +1,96 @@
+"""Functional maps, ICP and ZoomOut on synthetic shapes with known correspondence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import shapecorr_rs as sc
+from conftest import bumpy_ellipsoid
+from shapecorr import datasets, fmaps, metrics
+
+K = 60
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """Two near-isometric poses of the synthetic figure (identity ground truth) and the
+    reference geodesics."""
+    ds = datasets.synthetic(n_shapes=3, n_test=1, n_vertices=1500, seed=1)
+    (vt, ft), (vs, fs) = ds.samples[0].arrays(), ds.samples[2].arrays()
+    target = fmaps.Basis.from_arrays(vt, ft, K)
+    source = fmaps.Basis.from_arrays(vs, fs, K)
+    geo = metrics.ReferenceGeodesics.from_mesh(sc.Mesh(vt, ft))
+    return source, target, ds.samples[2].labels(), geo
+
+
+def _error(p2p, labels, geo):
+    return float(metrics.geodesic_errors(p2p, labels, geo, "sqrt_area").mean())
+
+
+def test_basis_is_mass_orthonormal_at_unit_area(pair):
+    source, _, _, _ = pair
+    assert source.mass.sum() == pytest.approx(1.0)
+    gram = source.evecs.T @ (source.mass[:, None] * source.evecs)
+    np.testing.assert_allclose(gram, np.eye(K), atol=1e-8)
+
+
+def test_gradient_of_a_linear_function_is_its_tangent_part():
+    v, f = bumpy_ellipsoid(3)
+    b = fmaps.Basis.from_arrays(v, f, 10)
+    grad, normals = fmaps._face_gradients(b)
+    g = (grad @ b.vertices[:, 0]).reshape(-1, 3)
+    expect = np.array([1.0, 0.0, 0.0]) - normals[:, :1] * normals
+    np.testing.assert_allclose(g, expect, atol=1e-10)
+
+
+def test_the_true_map_survives_the_round_trip_through_its_functional_map(pair):
+    source, target, labels, geo = pair
+    c = fmaps.p2p_to_fmap(labels, source, target, K, K)
+    back = fmaps.fmap_to_p2p(c, source, target)
+    assert _error(back, labels, geo) < 0.02
+    # with the identity connectivity the exact vertex comes back for many vertices
+    assert np.mean(back == labels) > 0.2
+
+
+def test_zoomout_repairs_a_noisy_map(pair):
+    source, target, labels, geo = pair
+    rng = np.random.default_rng(0)
+    noisy = labels.copy()
+    hit = rng.random(len(labels)) < 0.3
+    noisy[hit] = rng.integers(0, len(labels), hit.sum())  # 30 % of the vertices anywhere
+    refined = fmaps.refine_p2p(noisy, source, target, k_start=10, k_final=K)
+    assert _error(refined, labels, geo) < 0.5 * _error(noisy, labels, geo)
+
+
+def test_the_descriptor_pipeline_finds_a_good_map(pair):
+    source, target, labels, geo = pair
+    config = fmaps.FmapConfig(k=20, zoomout_to=K, n_eigen=K)
+    p2p = fmaps.match(
+        source, target, fmaps.default_descriptors(source), fmaps.default_descriptors(target), config
+    )
+    # a random map is off by about half the shape; symmetric flips are possible
+    assert _error(p2p, labels, geo) < 0.15, _error(p2p, labels, geo)
+
+
+def test_descriptor_map_rejects_bad_descriptors(pair):
+    source, target, _, _ = pair
+    d_s, d_t = fmaps.default_descriptors(source), fmaps.default_descriptors(target)
+    d_s[3, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        fmaps.descriptor_fmap(source, target, d_s, d_t)
+    with pytest.raises(ValueError, match="widths"):
+        fmaps.descriptor_fmap(source, target, d_t[:, :5], d_t)
+    with pytest.raises(ValueError, match="exceeds"):
+        fmaps.descriptor_fmap(source, target, d_t, d_t, k=K + 1)
+
+
+def test_zoomout_agrees_with_pyfm(pair):
+    refine = pytest.importorskip("pyFM.refine.zoomout")
+    source, target, labels, _ = pair
+    c = fmaps.p2p_to_fmap(labels, source, target, 15, 15)
+    ours = fmaps.fmap_to_p2p(fmaps.zoomout(c, source, target, 40), source, target)
+    _, peer = refine.zoomout_refine(
+        c, target.evecs, source.evecs, nit=25, step=1, A2=source.mass, return_p2p=True, n_jobs=1
+    )
+    assert np.mean(ours == np.asarray(peer)) > 0.99
