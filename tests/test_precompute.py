@@ -62,6 +62,21 @@ def test_a_bad_mesh_is_reported_and_the_others_are_written(folder, tmp_path, cap
     assert not list(out.glob(".*.tmp"))
 
 
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_a_bad_training_mesh_is_left_out_of_the_gv_range(folder, tmp_path, capsys, jobs):
+    v, f = bumpy_ellipsoid(3, seed=0)
+    f = f.copy()
+    f[5] = f[5, ::-1]  # one face wound against its neighbours
+    trimesh.Trimesh(v, f, process=False).export(folder / "shape8.ply")
+    np.savetxt(folder / "shape8.labels.txt", np.arange(len(v)), fmt="%d")
+    out = tmp_path / "cache"
+    assert run(folder, out, "--radius", "0.05", "--jobs", jobs) == 1
+    captured = capsys.readouterr()
+    assert "leaving out" in captured.err and "shape8" in captured.err
+    assert "FAILED shape8" in captured.out and "inconsistent_orientation" in captured.out
+    assert len(list(out.glob("*.npz"))) == 4 and (out / "gv_range.json").is_file()
+
+
 def test_bad_arguments_stop_with_a_message(folder, tmp_path):
     with pytest.raises(SystemExit):
         run(folder, tmp_path / "c", "--shard", "2/2")

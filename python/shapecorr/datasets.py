@@ -21,6 +21,7 @@ Meshes are read only when a sample is loaded; nothing is copied.
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from collections.abc import Callable
@@ -185,12 +186,35 @@ def _cross_class_map(corres: Path, source: str, target: str) -> np.ndarray:
     return faces[face, corner]
 
 
+def _consistently_wound(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A mesh's arrays with its faces wound consistently (trimesh's ``fix_winding``).
+
+    TOSCA's horse5 and horse6 each list 36 faces against their neighbours' orientation (a
+    defect of the files; the same faces are correct in the other horses). Re-winding them
+    changes no vertex, so correspondence is untouched; meshes already consistent come back
+    as they were read.
+    """
+    import trimesh
+
+    v, f = sc.read_mesh_arrays(path)
+    try:
+        sc.Mesh(v, f)
+        return v, f
+    except sc.MeshError as e:
+        if "inconsistent_orientation" not in str(e):
+            return v, f  # validation reports the real problem where the mesh is used
+    m = trimesh.Trimesh(v, f, process=False)
+    trimesh.repair.fix_winding(m)
+    return v, np.asarray(m.faces, dtype=np.int64)
+
+
 def tosca(
     root: str | os.PathLike | None = None,
     classes: tuple[str, ...] = TOSCA_CLASSES,
     test: tuple[str, ...] = (),
 ) -> Dataset:
-    """TOSCA high-resolution cats, dogs and horses, labelled by vertex of ``dog0``.
+    """TOSCA high-resolution cats, dogs and horses, labelled by vertex of ``dog0``, with
+    inconsistently wound faces re-wound (:func:`_consistently_wound`).
 
     Within a class vertex k ↔ vertex k; cats and horses reach ``dog0`` through
     ``cat0 → dog0`` and ``horse0 → dog0``. ``test`` names the shapes (e.g. ``("horse5",)``)
@@ -225,7 +249,8 @@ def tosca(
         cls, _ = order(p)
         if cls in classes:
             split = "test" if (p.stem in test or cls in test) else "train"
-            samples.append(Sample(p.stem, p, split, class_labels(cls)))
+            reader = functools.partial(_consistently_wound, p)
+            samples.append(Sample(p.stem, p, split, class_labels(cls), reader))
     n_classes = len(sc.read_mesh_arrays(meshes / f"{_TOSCA_HUB}.off")[0])
     return Dataset("tosca", reference=_TOSCA_HUB, n_classes=n_classes, samples=samples)
 

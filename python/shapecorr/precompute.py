@@ -93,12 +93,16 @@ def keep_training_spectra(
     before :func:`fit_gv_range`, which then only reads them)."""
     k, n = shard
     for s in dataset.split("train")[k::n]:
-        _spectrum(s, Path(out), config, keep=True)
+        try:
+            _spectrum(s, Path(out), config, keep=True)
+        except (sc.MeshError, spectral.SpectrumError, OSError, ValueError):
+            pass  # fit_gv_range reports it and leaves it out
 
 
 def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) -> float:
     """λ_max of the geometry vector (1 / diameter² units) from the training shapes, each
-    scaled to unit geodesic diameter; cached in gv_range.json."""
+    scaled to unit geodesic diameter; cached in gv_range.json. A training shape that cannot
+    be read or solved is left out with a message (the per-shape pass then fails on it)."""
     train = dataset.split("train")
     if not train:
         raise ValueError(f"dataset {dataset.name} has no training shapes to fit the range on")
@@ -116,8 +120,14 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
             return float(saved["lambda_max"])
     evals = []
     for s in tqdm(train, desc="gv range", unit="shape", file=sys.stderr, leave=False):
-        diameter = _mesh(s)[0].geodesic_diameter()
-        evals.append(_spectrum(s, out, config, keep=True).rescaled(diameter))
+        try:
+            diameter = _mesh(s)[0].geodesic_diameter()
+            evals.append(_spectrum(s, out, config, keep=True).rescaled(diameter))
+        except (sc.MeshError, spectral.SpectrumError, OSError, ValueError) as e:
+            # the shape is reported again, and fails the run, in the per-shape pass
+            tqdm.write(f"gv range: leaving out {s.path or s.name}: {e}", file=sys.stderr)
+    if not evals:
+        raise ValueError(f"no training shape of {dataset.name} could be read to fit the range")
     # Six significant digits: the same range (and so the same cache keys) from any process.
     lam = float(f"{spectral.fit_geometry_vector_range(evals):.6g}")
     cache.write_atomic_bytes(record, json.dumps({"ident": ident, "lambda_max": lam}).encode())
