@@ -69,6 +69,30 @@ def test_tosca_labels_index_dog0_and_are_identity_within_dogs():
         assert len(np.unique(lab)) > 0.3 * n  # a spread-out map, not a collapse
 
 
+@needs
+def test_tosca_splits_by_name_and_rewound_horses_validate():
+    import shapecorr_rs as sc
+
+    mixed = datasets.by_name("tosca_mixed")
+    assert mixed.name == "tosca_mixed"
+    assert [s.name for s in mixed.split("test")] == list(datasets.TOSCA_MIXED_TEST)
+    horses = datasets.by_name("tosca_horses")
+    assert {s.name[:5] for s in horses.split("test")} == {"horse"}
+    by_name = {s.name: s for s in mixed.samples}
+    raw_v, raw_f = sc.read_mesh_arrays(by_name["horse5"].path)
+    with pytest.raises(sc.MeshError, match="inconsistent_orientation"):
+        sc.Mesh(raw_v, raw_f)
+    v, f = by_name["horse5"].arrays()
+    sc.Mesh(v, f)  # re-wound: valid, same vertices, same faces up to order within a face
+    np.testing.assert_array_equal(v, raw_v)
+    np.testing.assert_array_equal(np.sort(f, axis=1), np.sort(raw_f, axis=1))
+    rotations = [np.roll(raw_f, r, axis=1) for r in range(3)]
+    same_winding = np.any([np.all(f == r, axis=1) for r in rotations], axis=0)
+    assert 36 <= np.sum(~same_winding) < 0.01 * len(f)  # a small patch flipped, no more
+    v0, f0 = by_name["horse0"].arrays()  # a consistent mesh comes back untouched
+    np.testing.assert_array_equal(f0, sc.read_mesh_arrays(by_name["horse0"].path)[1])
+
+
 def test_folder_reads_meshes_and_optional_labels(tmp_path):
     v, f = sphere(1)
     for name in ["b", "a"]:

@@ -189,9 +189,9 @@ def _cross_class_map(corres: Path, source: str, target: str) -> np.ndarray:
 def _consistently_wound(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """A mesh's arrays with its faces wound consistently (trimesh's ``fix_winding``).
 
-    TOSCA's horse5 and horse6 each list 36 faces against their neighbours' orientation (a
-    defect of the files; the same faces are correct in the other horses). Re-winding them
-    changes no vertex, so correspondence is untouched; meshes already consistent come back
+    In TOSCA's horse5 and horse6, validation finds 36 faces wound against a neighbour (a
+    defect of the files); trimesh re-winds the patch around them (108 faces in horse5).
+    No vertex changes, so correspondence is untouched; meshes already consistent come back
     as they were read.
     """
     import trimesh
