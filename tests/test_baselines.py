@@ -94,13 +94,23 @@ def test_experiment_rows_and_report(cache_dir, dataset, tmp_path, monkeypatch):
     cmds = experiments.commands(experiments.select("remesh-forest")[0])
     assert cmds[-1][-2:] == ["--train-cache", "cache/faust"]
 
-    # record a functional-map run made by hand and report it
+    # record a functional-map run made by hand (on this cache, linked where the experiment
+    # expects FAUST's) and report it
     monkeypatch.chdir(tmp_path)
-    baselines.run_baseline("fmap", cache_dir, "runs/t4.1-fmap", dataset=dataset, fmap_config=FMAP)
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "cache" / "faust").symlink_to(cache_dir)
+    by_hand = "shapecorr baseline fmap --cache cache/faust --out runs/t4.1-fmap"
+    baselines.run_baseline(
+        "fmap", "cache/faust", "runs/t4.1-fmap", dataset=dataset, fmap_config=FMAP, command=by_hand
+    )
     exp = experiments.select("t4.1-fmap")[0]
+    shutil.copytree("runs/t4.1-fmap", "runs/t4.1-forest")
+    with pytest.raises(ValueError, match="not forest"):  # another method's record is refused
+        experiments.run(experiments.select("t4.1-forest")[0], "docs/results", execute=False)
     dest = experiments.run(exp, "docs/results", execute=False)
     run = json.loads((dest / "run.json").read_text())
-    assert run["recorded_after_the_run"] and run["commands"][-1].startswith("shapecorr baseline")
+    assert run["recorded_after_the_run"] and run["commands"] == [by_hand]
+    assert run["machine"]["cores"] >= 1 and run["seconds"] > 0
     text = experiments.report("docs/results")
     row = next(line for line in text.splitlines() if line.startswith("| Functional map"))
     ours = json.loads((dest / "evaluation.json").read_text())["sqrt_area"]["pooled"]["accuracy"]

@@ -81,7 +81,7 @@ def test_descriptor_map_rejects_bad_descriptors(pair):
         fmaps.descriptor_fmap(source, target, d_s, d_t)
     with pytest.raises(ValueError, match="widths"):
         fmaps.descriptor_fmap(source, target, d_t[:, :5], d_t)
-    with pytest.raises(ValueError, match="exceeds"):
+    with pytest.raises(ValueError, match="bases' sizes"):
         fmaps.descriptor_fmap(source, target, d_t, d_t, k=K + 1)
 
 
@@ -94,3 +94,55 @@ def test_zoomout_agrees_with_pyfm(pair):
         c, target.evecs, source.evecs, nit=25, step=1, A2=source.mass, return_p2p=True, n_jobs=1
     )
     assert np.mean(ours == np.asarray(peer)) > 0.99
+
+
+def test_commutator_normal_equations_match_the_energy():
+    rng = np.random.default_rng(3)
+    a, b, c = (rng.normal(size=(5, 5)) for _ in range(3))
+    h = fmaps._commutator_normal(a, b)
+    energy = np.linalg.norm(c @ a - b @ c) ** 2
+    assert c.ravel() @ h @ c.ravel() == pytest.approx(energy, rel=1e-12)
+
+
+def test_descriptor_map_solves_its_least_squares_problem(pair):
+    """The normal-equation solve equals a direct least-squares solve of the stacked terms."""
+    source, target, _, _ = pair
+    k, w_lap, w_dcomm = 6, 0.3, 0.2
+    d_s, d_t = (
+        fmaps.default_descriptors(source)[:, ::40],
+        fmaps.default_descriptors(target)[:, ::40],
+    )
+    c = fmaps.descriptor_fmap(
+        source, target, d_s, d_t, k, w_lap=w_lap, w_dcomm=w_dcomm, operator_step=1
+    )
+    ds, dt = fmaps._normalised_pair(source, target, d_s, d_t)
+    a_s, a_t = source.project(ds, k), target.project(dt, k)
+    scale = target.evals[k - 1]
+    lam_s, lam_t = source.evals[:k] / scale, target.evals[:k] / scale
+    eye = np.eye(k)
+    rows = [np.kron(eye, a_t.T)]  # vec(C A_t) for row-major vec(C)
+    rhs = [a_s.ravel()]
+    rows.append(np.sqrt(w_lap) * np.diag(np.abs(lam_t[None, :] - lam_s[:, None]).ravel()))
+    rhs.append(np.zeros(k * k))
+    ops = zip(
+        fmaps.multiplication_operators(target, dt, k),
+        fmaps.multiplication_operators(source, ds, k),
+        strict=True,
+    )
+    for o_t, o_s in ops:
+        rows.append(np.sqrt(w_dcomm) * (np.kron(eye, o_t.T) - np.kron(o_s, eye)))
+        rhs.append(np.zeros(k * k))
+    direct = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    np.testing.assert_allclose(c.ravel(), direct, atol=1e-8)
+
+
+def test_refine_rejects_bad_point_maps(pair):
+    source, target, labels, _ = pair
+    with pytest.raises(ValueError, match="index"):
+        fmaps.refine_p2p(np.full_like(labels, -1), source, target)
+    with pytest.raises(ValueError, match="one per source vertex"):
+        fmaps.refine_p2p(labels[:-1], source, target)
+    with pytest.raises(ValueError, match="k_start"):
+        fmaps.refine_p2p(labels, source, target, k_start=30, k_final=20)
+    with pytest.raises(ValueError, match="step"):
+        fmaps.zoomout(np.eye(5), source, target, 10, step=0)

@@ -2,7 +2,7 @@
 same way as the network (:func:`shapecorr.evaluate.write_evaluation`):
 
 - ``fmap``: functional maps + ICP + ZoomOut from each shape into the reference
-  (:mod:`shapecorr.fmaps`), on HKS + WKS of each shape's own spectrum;
+  (:mod:`shapecorr.fmaps`), on the cached HKS + SHOT of each shape;
 - ``forest``: a random forest on the cached per-vertex descriptors of the training shapes
   (:mod:`shapecorr.forest`).
 
@@ -77,15 +77,17 @@ def _meshes(cache_dir, sizes: dict[str, int], dataset) -> dict[str, tuple]:
 
 
 def _reference_descriptors(cache_dir, shapes, blocks: tuple[str, ...]) -> np.ndarray:
-    """The reference shape's cached descriptor columns of ``blocks``; computed with the
-    cache's settings when the reference is not one of the cached shapes (FAUST_5k)."""
+    """The reference shape's cached descriptor columns of ``blocks`` (in the cache's column
+    order, as every shape's); computed with the cache's settings when the reference is not
+    one of the cached shapes (FAUST_5k)."""
     meta = shapes[0][4]
     for _, d, names, _, m in _cached(cache_dir, None):
         if m.get("name") == meta.get("reference"):
             return d[:, np.isin(names, blocks)]
     import shapecorr_rs as sc
 
-    config = cache.PrecomputeConfig(**{**meta["config"], "descriptors": list(blocks)})
+    ordered = [b for b in meta["config"]["descriptors"] if b in blocks]
+    config = cache.PrecomputeConfig(**{**meta["config"], "descriptors": ordered})
     d, _, _ = cache.shape_descriptors(sc.Mesh(*_reference_arrays(cache_dir)), config)
     return d
 
@@ -150,6 +152,8 @@ def forest_predictions(
     shapes of ``train_cache`` (default: ``cache_dir``) on the cached ``descriptors``
     (default: all of them), scored on the ``split`` shapes of ``cache_dir``."""
     train = _cached(train_cache or cache_dir, "train")
+    if train_cache is not None:
+        _check_same_setup(train_cache, cache_dir, train[0][4], _cached(cache_dir, None)[0][4])
     names = train[0][2]
     cols = np.ones(len(names), bool) if descriptors is None else np.isin(names, descriptors)
     if not cols.any():
@@ -168,6 +172,24 @@ def forest_predictions(
     return out
 
 
+def _check_same_setup(train_cache, cache_dir, train_meta: dict, test_meta: dict) -> None:
+    """A forest trained on one cache and scored on another needs the same reference shape,
+    descriptor settings and geometry-vector range in both."""
+    a, b = _reference_arrays(train_cache), _reference_arrays(cache_dir)
+    same_ref = (
+        a[0].shape == b[0].shape and np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    )
+    if not same_ref:
+        raise ValueError(f"{train_cache} and {cache_dir} have different reference shapes")
+    for key in ("config", "gv_range", "n_classes"):
+        if train_meta.get(key) != test_meta.get(key):
+            raise ValueError(
+                f"{train_cache} and {cache_dir} were precomputed with another {key} "
+                f"({train_meta.get(key)} vs {test_meta.get(key)}); use --gv-range-from and the "
+                f"same descriptors and radius"
+            )
+
+
 def run_baseline(
     method: str,
     cache_dir: str | os.PathLike,
@@ -179,6 +201,7 @@ def run_baseline(
     fmap_config: fmaps.FmapConfig | None = None,
     forest_config: forest.ForestConfig | None = None,
     train_cache=None,
+    command: str | None = None,
 ):
     """Run ``method`` (``fmap`` or ``forest``) on ``cache_dir`` and write its evaluation to
     ``out_dir``; returns normaliser → :class:`shapecorr.metrics.Evaluation`. The forest
@@ -188,7 +211,7 @@ def run_baseline(
     t0 = time.perf_counter()
     if method == "fmap":
         predictions = fmap_predictions(cache_dir, fmap_config, split, dataset)
-        settings = asdict(fmap_config)
+        settings = {**asdict(fmap_config), "descriptors": ["hks", "shot"]}
     elif method == "forest":
         predictions = forest_predictions(
             cache_dir, forest_config, split, n_jobs=n_jobs, train_cache=train_cache
@@ -202,4 +225,4 @@ def run_baseline(
         "split": split,
         "seconds": round(time.perf_counter() - t0, 1),
     }
-    return write_evaluation(predictions, cache_dir, out_dir, method, summary)
+    return write_evaluation(predictions, cache_dir, out_dir, method, summary, command=command)

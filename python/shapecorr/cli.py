@@ -21,6 +21,7 @@ import dataclasses
 import functools
 import multiprocessing
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -204,6 +205,7 @@ def evaluate_command(ns: argparse.Namespace) -> int:
         device=ns.device,
         refine=ns.refine,
         dataset=ns.dataset,
+        command=ns.command_line,
     )
     _print_results(results, out)
     return 0
@@ -236,6 +238,7 @@ def baseline_command(ns: argparse.Namespace) -> int:
             n_jobs=ns.jobs,
             forest_config=config,
             train_cache=ns.train_cache,
+            command=ns.command_line,
         )
     except (ValueError, FileNotFoundError, ImportError) as e:
         raise SystemExit(f"shapecorr baseline: {e}") from None
@@ -255,7 +258,10 @@ def experiment_command(ns: argparse.Namespace) -> int:
             cmds = experiments.commands(exp, ns.epochs)
             print(f"{exp.id}:", "; ".join("shapecorr " + " ".join(c) for c in cmds) or "-")
             continue
-        dest = experiments.run(exp, ns.results, ns.epochs, execute=not ns.record_only)
+        try:
+            dest = experiments.run(exp, ns.results, ns.epochs, execute=not ns.record_only)
+        except (FileNotFoundError, ValueError, RuntimeError) as e:
+            raise SystemExit(f"shapecorr experiment {exp.id}: {e}") from None
         print(f"{exp.id}: " + (f"recorded in {dest}" if dest else "not implemented"))
     return 0
 
@@ -345,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--dataset", default=None, help="meshes for fmap (default: the cache's)")
     b.add_argument("--trees", type=int, default=16, help="forest: number of trees")
     b.add_argument("--min-leaf", type=int, default=5, help="forest: minimum samples per leaf")
-    b.add_argument("--jobs", type=int, default=None, help="forest: parallel jobs (default all)")
+    b.add_argument("--jobs", type=int, default=-1, help="forest: parallel jobs (default all)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--train-cache", default=None, help="forest: train here (default --cache)")
 
@@ -375,6 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--device", default="auto")
 
     ns = parser.parse_args(argv)
+    ns.command_line = "shapecorr " + " ".join(sys.argv[1:] if argv is None else argv)
     commands_by_name = {
         "precompute": precompute_command,
         "train": train_command,

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 import shapecorr_rs as sc
-from shapecorr import cache, metrics, render
+from shapecorr import cache, metrics, provenance, render
 from shapecorr.layers import TorchPatchOperator
 from shapecorr.train import TrainedModel, cache_files
 
@@ -100,10 +100,12 @@ def write_evaluation(
     summary: dict,
     *,
     threads: int | None = None,
+    command: str | None = None,
 ) -> dict[str, metrics.Evaluation]:
     """Score ``predictions`` (name → (predicted reference vertex, labels)) against the
-    reference geodesics of ``cache_dir``; write ``evaluation.json`` (``summary`` plus one
-    entry per normaliser) and the curves to ``out_dir``; return normaliser → evaluation."""
+    reference geodesics of ``cache_dir``; write ``evaluation.json`` (``summary``, the
+    ``command`` that asked for it, machine, commit, and one entry per normaliser) and the
+    curves to ``out_dir``; return normaliser → evaluation."""
     ref = reference_mesh(cache_dir)
     geodesics = metrics.ReferenceGeodesics.from_mesh(
         ref, Path(cache_dir) / "geodesics", threads=threads
@@ -111,7 +113,7 @@ def write_evaluation(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
-    summary = {"method": label, "cache": str(cache_dir), **summary}
+    summary = {"method": label, "cache": str(cache_dir), **summary, **provenance.stamp(command)}
     for normaliser in NORMALISERS:
         ev = metrics.evaluate(predictions, geodesics, normaliser)
         results[normaliser] = ev
@@ -134,6 +136,7 @@ def evaluate_model(
     threads: int | None = None,
     refine: bool = False,
     dataset=None,
+    command: str | None = None,
 ) -> dict[str, metrics.Evaluation]:
     """Score the model at ``model_path`` on the ``split`` shapes of ``cache_dir``; write the
     results to ``out_dir`` and return normaliser → :class:`metrics.Evaluation`.
@@ -148,8 +151,15 @@ def evaluate_model(
 
         predictions = baselines.zoomout_predictions(predictions, cache_dir, dataset)
     name = label or Path(model_path).parent.name
-    summary = {"model": str(model_path), "split": split, "refine": "zoomout" if refine else None}
-    return write_evaluation(predictions, cache_dir, out_dir, name, summary, threads=threads)
+    summary = {
+        "model": str(model_path),
+        "epochs_trained": model.epochs_trained,
+        "split": split,
+        "refine": "zoomout" if refine else None,
+    }
+    return write_evaluation(
+        predictions, cache_dir, out_dir, name, summary, threads=threads, command=command
+    )
 
 
 @dataclass(frozen=True)

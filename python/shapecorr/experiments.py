@@ -15,9 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import os
-import platform
 import shutil
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from shapecorr import cache, metrics
+from shapecorr.provenance import git_commit, machine
 
 FAUST_TEST = "FAUST registrations, 80 train / 20 test, reference tr_reg_000"
 
@@ -165,6 +164,8 @@ TABLES = {
 def select(key: str) -> list[Experiment]:
     """Experiments by id or by table (``4.2``, ``remesh``); ``all`` for every one."""
     by_id = {e.id: e for e in EXPERIMENTS}
+    if key == "4.4":  # read off the full model's per-epoch log
+        key = "t4.1-full"
     chosen = [e for e in EXPERIMENTS if key in ("all", e.id, e.table)]
     chosen = list({(by_id[e.same_as] if e.same_as else e).id: None for e in chosen})
     chosen = [by_id[i] for i in chosen]
@@ -172,43 +173,6 @@ def select(key: str) -> list[Experiment]:
         ids = ", ".join(e.id for e in EXPERIMENTS)
         raise KeyError(f"no experiment or table {key!r}; tables {', '.join(TABLES)}; ids {ids}")
     return chosen
-
-
-def machine() -> dict:
-    """Where a run ran: CPU, cores, GPU (when torch sees one), Python."""
-    info = {"cores": os.cpu_count(), "python": platform.python_version(), "cpu": "unknown"}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        import torch
-
-        if torch.cuda.is_available():
-            info["gpu"] = torch.cuda.get_device_name(0)
-    except ImportError:
-        pass
-    return info
-
-
-def _git_commit() -> str | None:
-    """The checkout's commit, with ``-dirty`` when tracked files have changed since."""
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        changed = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        return head + ("-dirty" if changed else "")
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def _configured_epochs(config: str) -> int:
@@ -263,49 +227,84 @@ def run(
 ) -> Path | None:
     """Run one experiment and record it under ``results/ID``; None for one not implemented.
 
-    With ``execute=False`` nothing is run: the output of an earlier run of the same
-    commands (``runs/ID``) is recorded, for a run started by hand."""
+    With ``execute=False`` nothing is run: the output of an earlier run (``runs/ID``) is
+    recorded, with the command, machine and commit that its ``evaluation.json`` names (or
+    null where an older one names none), after checking that it scored the cache and method
+    this experiment stands for."""
     from shapecorr.cli import main
 
     if exp.method == "blended":
         return None
-    t0 = time.time()
+    planned = commands(exp, epochs)
     done = []
-    for cmd in commands(exp, epochs):
-        if execute:
+    t0 = time.time()
+    if execute:
+        for cmd in planned:
             code = main(cmd)
             if code:
                 raise RuntimeError(f"`shapecorr {' '.join(cmd)}` failed with exit code {code}")
-        done.append("shapecorr " + " ".join(cmd))
+            done.append("shapecorr " + " ".join(cmd))
     evaluation = Path(f"runs/{exp.id}") / "evaluation.json"
     if not evaluation.is_file():
         raise FileNotFoundError(f"{evaluation} is missing: run the experiment first")
+    scored = json.loads(evaluation.read_text())
+    _check_matches(exp, scored, planned[-1])
     dest = Path(results) / exp.id
     dest.mkdir(parents=True, exist_ok=True)
     for f in Path(f"runs/{exp.id}").iterdir():
         if f.is_file() and f.suffix in (".json", ".csv", ".png"):
             shutil.copyfile(f, dest / f.name)
-    seconds = time.time() - t0
-    if not execute:  # the baseline's own timing, or the training log's
-        seconds = json.loads(evaluation.read_text()).get("seconds", 0.0)
     record = {
         "experiment": exp.id,
-        "commands": done,
         "recorded_after_the_run": not execute,
-        "seconds": round(seconds, 1),
-        "machine": machine(),
-        "commit": _git_commit(),
-        "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+        # what ran: every command when run here; else only what the evaluation names
+        "commands": done if execute else [c for c in [scored.get("command")] if c],
+        "seconds": scored.get("seconds", round(time.time() - t0, 1) if execute else None),
+        "machine": scored.get("machine", machine() if execute else None),
+        "commit": scored.get("commit", git_commit() if execute else None),
+        "finished": scored.get("finished", time.strftime("%Y-%m-%d %H:%M:%S")),
     }
     if exp.method == "train":
         metrics_csv = Path(f"runs/{exp.dataset}-{exp.config}/metrics.csv")
-        shutil.copyfile(metrics_csv, dest / "metrics.csv")
         rows = _metrics_rows(metrics_csv)
-        record["epochs_run"] = len(rows)
+        trained = scored.get("epochs_trained", len(rows) if execute else None)
+        if trained is None:
+            raise ValueError(f"{evaluation} does not say how many epochs the model had")
+        rows = rows[:trained]  # the model that was scored, not later epochs
+        _write_rows(dest / "metrics.csv", rows)
+        record["epochs_run"] = trained
         record["epochs_configured"] = _configured_epochs(exp.config)
         record["training_seconds"] = round(sum(float(r["seconds"]) for r in rows), 1)
     cache.write_atomic_bytes(dest / "run.json", json.dumps(record, indent=1).encode())
     return dest
+
+
+def _check_matches(exp: Experiment, scored: dict, final: list[str]) -> None:
+    """Refuse to record an evaluation that is not this experiment's."""
+    cache_dir = final[final.index("--cache") + 1]
+    problems = []
+    if Path(scored.get("cache", "")) != Path(cache_dir):
+        problems.append(f"it scored {scored.get('cache')}, the experiment scores {cache_dir}")
+    if exp.method == "train":
+        if "model" not in scored:
+            problems.append("it is a baseline's, the experiment trains a network")
+        if bool(scored.get("refine")) != exp.refine:
+            problems.append(f"refine {scored.get('refine')!r} against {exp.refine}")
+    elif scored.get("baseline") != exp.method:
+        problems.append(f"it is {scored.get('baseline') or 'a network'}'s, not {exp.method}'s")
+    if problems:
+        raise ValueError(f"runs/{exp.id}/evaluation.json is not {exp.id}'s: " + "; ".join(problems))
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    import io
+
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    cache.write_atomic_bytes(path, buf.getvalue().encode())
 
 
 def _metrics_rows(path: Path) -> list[dict]:
@@ -347,7 +346,9 @@ def _row_status(exp: Experiment, r: Result | None) -> str:
             f"{r.run['epochs_run']}/{r.run['epochs_configured']} epochs"
             + (" (**shortened**)" if short else "")
         )
-    m = r.run.get("machine", {})
+    if r.run.get("recorded_after_the_run"):
+        bits.append("recorded after the run")
+    m = r.run.get("machine") or {}
     if m:
         bits.append(m.get("gpu") or f"CPU, {m.get('cores')} cores")
     seconds = r.run.get("training_seconds", r.run.get("seconds"))
@@ -410,7 +411,8 @@ def report(
         if curves:
             png = results / f"table_{table}_curves.png"
             metrics.plot_curves(curves, png, title=title)
-            lines += [f"![{title}]({png.relative_to(out.parent).as_posix()})", ""]
+            rel = Path(os.path.relpath(png, out.parent)).as_posix()
+            lines += [f"![{title}]({rel})", ""]
     lines += [
         "## Notes",
         "",

@@ -19,8 +19,10 @@ The initial map minimises descriptor preservation plus Laplacian commutativity,
     ‖C A_T − A_S‖² + μ ‖C Λ_T − Λ_S C‖²,
 
 where A = Φᵀ M F are the spectral coefficients of the descriptor columns F (each column
-M-normalised) and Λ the eigenvalues of each shape scaled to unit area. The commutativity
-term is diagonal, so every row of C is its own k_T × k_T linear solve.
+M-normalised) and Λ the eigenvalues of each shape at unit area, divided by the target's
+k-th. With descriptor commutativity (and optionally orientation) terms added, the energy
+stays quadratic in C and is solved exactly through its k² × k² normal equations
+(:func:`descriptor_fmap`).
 """
 
 from __future__ import annotations
@@ -131,11 +133,23 @@ def multiplication_operators(basis: Basis, f: np.ndarray, k: int) -> np.ndarray:
     return np.einsum("vk,v,vd,vl->dkl", phi, basis.mass, f, phi, optimize=True)
 
 
-def _normalised(basis: Basis, f: np.ndarray) -> np.ndarray:
-    """Descriptor columns scaled to unit M-norm, so none dominates the energy."""
+def _norms(basis: Basis, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """M-norms of the descriptor columns and which of them are not (numerically) zero."""
     norms = np.sqrt(basis.mass @ (f * f))
-    keep = norms > 1e-12 * max(norms.max(initial=0.0), 1e-300)
-    return f[:, keep] / norms[keep]
+    return norms, norms > 1e-12 * max(norms.max(initial=0.0), 1e-300)
+
+
+def _normalised_pair(
+    source: Basis, target: Basis, f_s: np.ndarray, f_t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The descriptor columns nonzero on both shapes, each scaled to unit M-norm so none
+    dominates the energy; a column that vanishes on either shape is dropped on both."""
+    n_s, keep_s = _norms(source, f_s)
+    n_t, keep_t = _norms(target, f_t)
+    keep = keep_s & keep_t
+    if not keep.any():
+        raise ValueError("every descriptor column is zero on one of the shapes")
+    return f_s[:, keep] / n_s[keep], f_t[:, keep] / n_t[keep]
 
 
 def _commutator_normal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -177,12 +191,9 @@ def descriptor_fmap(
         )
     if not (np.isfinite(desc_source).all() and np.isfinite(desc_target).all()):
         raise ValueError("descriptors contain NaN or infinite values")
-    if k > min(source.k, target.k):
-        raise ValueError(f"k = {k} exceeds the bases' sizes {source.k}, {target.k}")
-    ds, dt = _normalised(source, desc_source), _normalised(target, desc_target)
-    if ds.shape[1] != dt.shape[1]:  # a column vanished on one shape only
-        both = min(ds.shape[1], dt.shape[1])
-        ds, dt = ds[:, :both], dt[:, :both]
+    if not 2 <= k <= min(source.k, target.k):
+        raise ValueError(f"k = {k} must be in [2, {min(source.k, target.k)}] (the bases' sizes)")
+    ds, dt = _normalised_pair(source, target, desc_source, desc_target)
     a_s, a_t = source.project(ds, k), target.project(dt, k)  # (k, D)
     scale = target.evals[k - 1]
     lam_s, lam_t = source.evals[:k] / scale, target.evals[:k] / scale
@@ -257,6 +268,8 @@ def zoomout(c: np.ndarray, source: Basis, target: Basis, k_final: int, step: int
     k = c.shape[0]
     if c.shape != (k, k):
         raise ValueError(f"ZoomOut grows a square map, got {c.shape}")
+    if step < 1:
+        raise ValueError(f"step must be at least 1, got {step}")
     if k_final > min(source.k, target.k):
         raise ValueError(f"k_final = {k_final} exceeds the bases' sizes {source.k}, {target.k}")
     while k < k_final:
@@ -270,7 +283,20 @@ def refine_p2p(
 ) -> np.ndarray:
     """ZoomOut applied to any point map (e.g. the network's): its (k_start, k_start)
     functional map grown to k_final, and back to a point map."""
-    c = p2p_to_fmap(np.asarray(p2p, dtype=np.int64), source, target, k_start, k_start)
+    p2p = np.asarray(p2p)
+    n_s, n_t = source.evecs.shape[0], target.evecs.shape[0]
+    if p2p.shape != (n_s,) or not np.issubdtype(p2p.dtype, np.integer):
+        raise ValueError(f"p2p must be ({n_s},) integers, one per source vertex; got {p2p.shape}")
+    if p2p.min() < 0 or p2p.max() >= n_t:
+        raise ValueError(
+            f"p2p must index target vertices in [0, {n_t}); got {p2p.min()}…{p2p.max()}"
+        )
+    if not 1 <= k_start <= k_final <= min(source.k, target.k):
+        raise ValueError(
+            f"need 1 <= k_start ({k_start}) <= k_final ({k_final}) <= the bases' sizes "
+            f"({source.k}, {target.k})"
+        )
+    c = p2p_to_fmap(p2p.astype(np.int64), source, target, k_start, k_start)
     return fmap_to_p2p(zoomout(c, source, target, k_final), source, target)
 
 

@@ -3,15 +3,17 @@ random forests"): every vertex of every training shape is a sample, its descript
 features and its reference vertex the class; a test vertex goes to the class with the most
 votes over the trees' leaves.
 
-The trees are scikit-learn's extremely randomised trees, grown to purity. scikit-learn's
-classifier keeps a distribution over all classes in every node, which for FAUST's 6890
-classes and fully grown trees (~10⁶ nodes) is ~50 GB per tree. So each tree is grown as a
-regression tree on the reference position of the sample's class (a split must separate
-vertices that lie far apart on the reference, as in Taylor et al.'s 2012 regression forests),
-and the class histogram of each leaf is counted afterwards from the training samples and
-kept sparse. A leaf of a fully grown tree holds samples of one class, so the forest votes
-for classes exactly as a classification forest does; only the split criterion differs
-(variance of reference positions instead of class entropy).
+The trees are scikit-learn's extremely randomised trees, grown until a leaf holds fewer than
+``2 · min_samples_leaf`` samples or samples of one class. scikit-learn's classifier keeps a
+distribution over all classes in every node, which for FAUST's 6890 classes and deep trees
+(~10⁵–10⁶ nodes) is 5–50 GB per tree. So each tree is grown as a regression tree on the
+reference position of the sample's class (a split must separate vertices that lie far apart
+on the reference, as in Taylor et al.'s 2012 regression forests), and the class histogram
+of each leaf is counted afterwards from the training samples and kept sparse. The forest
+then votes for classes as a classification forest does; only the split criterion differs
+(variance of reference positions instead of class entropy). With ``max_samples`` the
+histograms still count every training sample that reaches a leaf, not only the tree's
+bootstrap sample.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ class ForestConfig:
 
     n_trees: int = 16
     max_features: str | float = "sqrt"
-    min_samples_leaf: int = 1
+    min_samples_leaf: int = 5
     max_samples: float | None = None
     seed: int = 0
 
@@ -65,6 +67,11 @@ class DescriptorForest:
             raise ValueError("no labelled samples to train on")
         if not np.isfinite(x).all():
             raise ValueError("features contain NaN or infinite values")
+        class_positions = np.asarray(class_positions, dtype=np.float64)
+        if class_positions.ndim != 2 or not np.isfinite(class_positions).all():
+            raise ValueError(
+                f"class_positions must be finite (n_classes, d), got {class_positions.shape}"
+            )
         self.n_classes = class_positions.shape[0]
         if y.max() >= self.n_classes:
             raise ValueError(f"label {y.max()} ≥ the {self.n_classes} classes")
@@ -77,7 +84,7 @@ class DescriptorForest:
             max_samples=c.max_samples,
             random_state=c.seed,
             n_jobs=self.n_jobs,
-        ).fit(x, np.asarray(class_positions, dtype=np.float64)[y])
+        ).fit(x, class_positions[y])
         leaves = self._trees.apply(x)  # (N, n_trees) node index of each sample's leaf
         self._leaf_classes = []
         for t, tree in enumerate(self._trees.estimators_):

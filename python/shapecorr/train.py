@@ -394,6 +394,7 @@ class TrainedModel:
     n_classes: int
     cache_meta: dict
     device: torch.device
+    epochs_trained: int = 0
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | None = None) -> TrainedModel:
@@ -405,7 +406,8 @@ class TrainedModel:
         model = build_model(network, ckpt["in_dim"], ckpt["n_classes"]).to(dev)
         model.load_state_dict(ckpt["model"])
         model.eval()
-        return cls(model, network, int(ckpt["n_classes"]), ckpt["cache"], dev)
+        epochs = len(ckpt.get("metrics", []))
+        return cls(model, network, int(ckpt["n_classes"]), ckpt["cache"], dev, epochs)
 
     def log_probs(self, descriptors, descriptor_names, op: TorchPatchOperator) -> torch.Tensor:
         """(V, n_classes) log-probabilities for one shape's cached descriptors."""

@@ -1,0 +1,64 @@
+"""Where and from what a result was made: the machine and the git commit, for the records
+that ``evaluate``, ``baseline`` and ``experiment`` write beside their numbers."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+
+def machine() -> dict:
+    """CPU model, cores, GPU (when torch sees one), Python."""
+    info = {"cores": os.cpu_count(), "python": platform.python_version(), "cpu": "unknown"}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            info["gpu"] = torch.cuda.get_device_name(0)
+    except ImportError:
+        pass
+    return info
+
+
+def git_commit() -> str | None:
+    """The checkout's commit, with ``-dirty`` when tracked files have changed since; None
+    outside a git checkout (an installed package)."""
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=here,
+        ).stdout.strip()
+        changed = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=here,
+        ).stdout.strip()
+        return head + ("-dirty" if changed else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def stamp(command: str | None = None) -> dict:
+    """The provenance fields of a result record."""
+    return {
+        "command": command,
+        "machine": machine(),
+        "commit": git_commit(),
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
