@@ -146,3 +146,19 @@ def test_refine_rejects_bad_point_maps(pair):
         fmaps.refine_p2p(labels, source, target, k_start=30, k_final=20)
     with pytest.raises(ValueError, match="step"):
         fmaps.zoomout(np.eye(5), source, target, 10, step=0)
+
+
+def test_subsampled_zoomout_is_close_to_the_full_one(pair):
+    source, target, labels, geo = pair
+    rng = np.random.default_rng(1)
+    noisy = labels.copy()
+    hit = rng.random(len(labels)) < 0.3
+    noisy[hit] = rng.integers(0, len(labels), hit.sum())
+    c = fmaps.p2p_to_fmap(noisy, source, target, 10, 10)
+    full = fmaps.fmap_to_p2p(fmaps.zoomout(c, source, target, K), source, target)
+    samples = fmaps.area_samples(source, 500)
+    assert samples.shape == (500,) and len(np.unique(samples)) == 500
+    sub = fmaps.fmap_to_p2p(fmaps.zoomout(c, source, target, K, samples=samples), source, target)
+    assert _error(sub, labels, geo) < 1.5 * _error(full, labels, geo) + 0.01
+    assert _error(sub, labels, geo) < 0.5 * _error(noisy, labels, geo)
+    assert fmaps.area_samples(source, 0) is None and fmaps.area_samples(source, 10**6) is None

@@ -223,7 +223,7 @@ def _print_results(results: dict, out: Path) -> None:
 
 
 def baseline_command(ns: argparse.Namespace) -> int:
-    from shapecorr import baselines, forest
+    from shapecorr import baselines, fmaps, forest
 
     out = Path(ns.out or Path("runs") / f"{ns.method}-{Path(ns.cache).name}")
     split = None if ns.split == "all" else ns.split
@@ -237,6 +237,7 @@ def baseline_command(ns: argparse.Namespace) -> int:
             dataset=ns.dataset,
             n_jobs=ns.jobs,
             forest_config=config,
+            fmap_config=fmaps.FmapConfig(zoomout_samples=ns.zoomout_samples),
             train_cache=ns.train_cache,
             command=ns.command_line,
         )
@@ -353,6 +354,12 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--min-leaf", type=int, default=5, help="forest: minimum samples per leaf")
     b.add_argument("--jobs", type=int, default=-1, help="forest: parallel jobs (default all)")
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument(
+        "--zoomout-samples",
+        type=int,
+        default=0,
+        help="fmap: source vertices per ZoomOut step (default 0: all; e.g. 5000 on TOSCA)",
+    )
     b.add_argument("--train-cache", default=None, help="forest: train here (default --cache)")
 
     x = commands.add_parser("experiment", help="run a thesis experiment (or a whole table)")

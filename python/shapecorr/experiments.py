@@ -48,6 +48,7 @@ class Experiment:
     refine: bool = False
     note: str = ""
     same_as: str | None = None  # a row that shows another experiment's record
+    options: tuple[str, ...] = ()  # extra arguments of the final command
 
     @property
     def scored_on(self) -> str:
@@ -107,7 +108,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
     ),
     # Table 4.5: several classes (TOSCA cats, dogs, horses; 251-d input)
-    Experiment("t4.5-fmap", "4.5", "Functional map", "fmap", 30.22, dataset="tosca_mixed"),
+    Experiment(
+        "t4.5-fmap",
+        "4.5",
+        "Functional map",
+        "fmap",
+        30.22,
+        dataset="tosca_mixed",
+        options=("--zoomout-samples", "5000"),
+    ),
     Experiment("t4.5-forest", "4.5", "Random forest", "forest", 17.29, dataset="tosca_mixed"),
     Experiment("t4.5-gcnn3", "4.5", "GCNN3", "train", 45.23, config="gcnn3", dataset="tosca_mixed"),
     Experiment(
@@ -209,7 +218,7 @@ def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[
         baseline = ["baseline", exp.method, "--cache", test_cache, "--out", out]
         if exp.method == "forest" and test_cache != train_cache:
             baseline += ["--train-cache", train_cache]
-        cmds.append(baseline)
+        cmds.append(baseline + list(exp.options))
     return cmds
 
 

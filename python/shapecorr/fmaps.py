@@ -262,9 +262,20 @@ def icp_refine(c: np.ndarray, source: Basis, target: Basis, n_iter: int = 10) ->
     return c
 
 
-def zoomout(c: np.ndarray, source: Basis, target: Basis, k_final: int, step: int = 1) -> np.ndarray:
+def zoomout(
+    c: np.ndarray,
+    source: Basis,
+    target: Basis,
+    k_final: int,
+    step: int = 1,
+    samples: np.ndarray | None = None,
+) -> np.ndarray:
     """ZoomOut: grow a square map from its size to ``k_final`` by ``step``, each time
-    through the point map; returns the (k_final, k_final) map."""
+    through the point map; returns the (k_final, k_final) map.
+
+    With ``samples`` (indices of source vertices) each step maps only those vertices and
+    fits the next map to them by least squares, as pyFM's subsampled ZoomOut does: about
+    V_S / len(samples) times less work on large meshes."""
     k = c.shape[0]
     if c.shape != (k, k):
         raise ValueError(f"ZoomOut grows a square map, got {c.shape}")
@@ -273,9 +284,25 @@ def zoomout(c: np.ndarray, source: Basis, target: Basis, k_final: int, step: int
     if k_final > min(source.k, target.k):
         raise ValueError(f"k_final = {k_final} exceeds the bases' sizes {source.k}, {target.k}")
     while k < k_final:
+        ks = c.shape[0]
         k = min(k + step, k_final)
-        c = p2p_to_fmap(fmap_to_p2p(c, source, target), source, target, k, k)
+        if samples is None:
+            c = p2p_to_fmap(fmap_to_p2p(c, source, target), source, target, k, k)
+        else:
+            phi_s = source.evecs[samples]
+            p2p = nearest_rows(phi_s[:, :ks], target.evecs[:, :ks] @ c.T)
+            c = np.linalg.lstsq(phi_s[:, :k], target.evecs[p2p, :k], rcond=None)[0]
     return c
+
+
+def area_samples(basis: Basis, n: int, seed: int = 0) -> np.ndarray | None:
+    """``n`` distinct vertices drawn with probability ∝ their area (None if n ≤ 0 or the
+    mesh has no more than n vertices), sorted."""
+    v = basis.mass.shape[0]
+    if n <= 0 or v <= n:
+        return None
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(v, size=n, replace=False, p=basis.mass / basis.mass.sum()))
 
 
 def refine_p2p(
@@ -306,7 +333,8 @@ class FmapConfig:
 
     k: size of the initial map; w_*: weights of :func:`descriptor_fmap`; icp: ICP iterations on the
     initial map (0: none); zoomout_to: final size after ZoomOut (0 or ≤ k: none); n_eigen:
-    eigenpairs computed per shape (≥ both sizes).
+    eigenpairs computed per shape (≥ both sizes); zoomout_samples: source vertices each
+    ZoomOut step maps (0: all; :func:`zoomout`'s subsampling, for large meshes).
     """
 
     k: int = 30
@@ -316,6 +344,7 @@ class FmapConfig:
     icp: int = 10
     zoomout_to: int = 100
     n_eigen: int = 100
+    zoomout_samples: int = 0
 
 
 def match(
@@ -340,5 +369,6 @@ def match(
     if config.icp:
         c = icp_refine(c, source, target, config.icp)
     if config.zoomout_to > config.k:
-        c = zoomout(c, source, target, config.zoomout_to)
+        samples = area_samples(source, config.zoomout_samples)
+        c = zoomout(c, source, target, config.zoomout_to, samples=samples)
     return fmap_to_p2p(c, source, target)
