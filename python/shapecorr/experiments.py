@@ -49,6 +49,7 @@ class Experiment:
     note: str = ""
     same_as: str | None = None  # a row that shows another experiment's record
     options: tuple[str, ...] = ()  # extra arguments of the final command
+    why: str = ""  # what we think explains the gap to the thesis, where we have evidence
 
     @property
     def scored_on(self) -> str:
@@ -58,10 +59,36 @@ class Experiment:
 EXPERIMENTS: tuple[Experiment, ...] = (
     # Table 4.1: methods, one class (FAUST)
     Experiment("t4.1-blended", "4.1", "Blended maps", "blended", 6.78),
-    Experiment("t4.1-fmap", "4.1", "Functional map (+ ICP, ZoomOut)", "fmap", 31.23),
-    Experiment("t4.1-forest", "4.1", "Random forest", "forest", 18.67),
+    Experiment(
+        "t4.1-fmap",
+        "4.1",
+        "Functional map (+ ICP, ZoomOut)",
+        "fmap",
+        31.23,
+        why="The thesis does not say which descriptors or refinement its functional map used; "
+        "ours uses HKS + SHOT (HKS or WKS alone mirrored some maps, docs/baselines.md), ICP and "
+        "ZoomOut to 100 eigenfunctions.",
+    ),
+    Experiment(
+        "t4.1-forest",
+        "4.1",
+        "Random forest",
+        "forest",
+        18.67,
+        why="Above the thesis. Ours votes over 16 trees on all 795 descriptor dimensions, SHOT "
+        "included; the thesis gives neither its forest's features nor its size.",
+    ),
     Experiment("t4.1-gcnn3", "4.1", "GCNN3", "train", 60.27, config="gcnn3"),
-    Experiment("t4.1-full", "4.1", "Our method (full model)", "train", 73.61, config="full"),
+    Experiment(
+        "t4.1-full",
+        "4.1",
+        "Our method (full model)",
+        "train",
+        73.61,
+        config="full",
+        why="Trained for a few of the 100 epochs on 2 CPU cores (no GPU was lent); test "
+        "accuracy was still rising, with training accuracy far above it.",
+    ),
     Experiment(
         "t4.1-full-zoomout",
         "4.1",
@@ -141,6 +168,10 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         None,
         config="full",
         test_dataset="faust_5k",
+        why="Beyond the shortened training, the geometry vector (150 of the 795 inputs) "
+        "changes under remeshing (Pearson 0.52 between FAUST and FAUST_5k, docs/spectral.md), "
+        "and the patch operator and SHOT see another triangulation. Exact matches are against "
+        "FAUST_5k's own template correspondence, itself about 0.4 % of the bounding box off.",
     ),
     Experiment(
         "remesh-forest",
@@ -271,7 +302,9 @@ def run(
         "seconds": scored.get("seconds", round(time.time() - t0, 1) if execute else None),
         "machine": scored.get("machine", machine() if execute else None),
         "commit": scored.get("commit", git_commit() if execute else None),
-        "finished": scored.get("finished", time.strftime("%Y-%m-%d %H:%M:%S")),
+        "finished": scored.get(
+            "finished", time.strftime("%Y-%m-%d %H:%M:%S") if execute else None
+        ),
     }
     if exp.method == "train":
         metrics_csv = Path(f"runs/{exp.dataset}-{exp.config}/metrics.csv")
@@ -343,12 +376,18 @@ def load_result(folder: Path) -> Result | None:
     return Result(100 * ev.pooled_accuracy, 100 * within, ev.pooled_mean_error, ev, record)
 
 
-def _row_status(exp: Experiment, r: Result | None) -> str:
+def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
     if exp.method == "blended":
         return "not implemented (see below)"
     if r is None:
         return "not run yet: `shapecorr experiment " + (exp.same_as or exp.id) + "`"
     bits = []
+    if exp.method == "train":
+        from shapecorr import network
+        from shapecorr.cli import _config_path
+
+        seed = network.load_config(_config_path(exp.config))[1].seed
+        bits.append(f"config `{exp.config}`, seed {seed}")
     if "epochs_run" in r.run:
         short = r.run["epochs_run"] < r.run.get("epochs_configured", 0)
         bits.append(
@@ -363,10 +402,7 @@ def _row_status(exp: Experiment, r: Result | None) -> str:
     seconds = r.run.get("training_seconds", r.run.get("seconds"))
     if seconds is not None:
         bits.append(f"{seconds / 3600:.2f} h" if seconds >= 360 else f"{seconds:.0f} s")
-    if exp.same_as:
-        bits.append(f"record of {exp.same_as}")
-    else:
-        bits.append(f"[record]({exp.id}/run.json)")
+    bits.append(f"[record]({link})" + (f" of {exp.same_as}" if exp.same_as else ""))
     return ", ".join(bits)
 
 
@@ -401,22 +437,28 @@ def report(
             "| Row | Thesis (%) | Ours (%) | Ours − thesis | ≤ 0.05 √area (%) | Mean error | Run |",
             "|---|---|---|---|---|---|---|",
         ]
-        curves = {}
+        curves, whys = {}, []
         for exp in EXPERIMENTS:
             if exp.table != table:
                 continue
-            r = load_result(results / (exp.same_as or exp.id))
+            folder = results / (exp.same_as or exp.id)
+            link = Path(os.path.relpath(folder / "run.json", out.parent)).as_posix()
+            r = load_result(folder)
             ours = None if r is None else r.accuracy
             gap = None if ours is None or exp.thesis is None else ours - exp.thesis
             row = exp.row + (f" ({exp.note})" if exp.note else "")
             lines.append(
                 f"| {row} | {_fmt(exp.thesis)} | {_fmt(ours)} | {_fmt(gap)} | "
                 f"{_fmt(None if r is None else r.within_005, 1)} | "
-                f"{_fmt(None if r is None else r.mean_error, 3)} | {_row_status(exp, r)} |"
+                f"{_fmt(None if r is None else r.mean_error, 3)} | {_row_status(exp, r, link)} |"
             )
+            if exp.why and r is not None:
+                whys.append(f"- {exp.row}: {exp.why}")
             if r is not None:
                 curves[exp.row] = r.evaluation
         lines.append("")
+        if whys:
+            lines += [*whys, ""]
         if curves:
             png = results / f"table_{table}_curves.png"
             metrics.plot_curves(curves, png, title=title)
