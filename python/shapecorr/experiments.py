@@ -302,9 +302,7 @@ def run(
         "seconds": scored.get("seconds", round(time.time() - t0, 1) if execute else None),
         "machine": scored.get("machine", machine() if execute else None),
         "commit": scored.get("commit", git_commit() if execute else None),
-        "finished": scored.get(
-            "finished", time.strftime("%Y-%m-%d %H:%M:%S") if execute else None
-        ),
+        "finished": scored.get("finished", time.strftime("%Y-%m-%d %H:%M:%S") if execute else None),
     }
     if exp.method == "train":
         metrics_csv = Path(f"runs/{exp.dataset}-{exp.config}/metrics.csv")
