@@ -143,8 +143,20 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         30.22,
         dataset="tosca_mixed",
         options=("--zoomout-samples", "5000"),
+        why="Cats and horses are far from isometric to the reference dog0, which a functional "
+        "map assumes, and ZoomOut saw 5000 sampled vertices per step (docs/baselines.md). "
+        "One fixed split, where the thesis averaged 5 test sets × 3 repeats.",
     ),
-    Experiment("t4.5-forest", "4.5", "Random forest", "forest", 17.29, dataset="tosca_mixed"),
+    Experiment(
+        "t4.5-forest",
+        "4.5",
+        "Random forest",
+        "forest",
+        17.29,
+        dataset="tosca_mixed",
+        why="Above the thesis, as on FAUST; one fixed split (2 cats, 1 dog, 1 horse), where the "
+        "thesis averaged 5 test sets × 3 repeats.",
+    ),
     Experiment("t4.5-gcnn3", "4.5", "GCNN3", "train", 45.23, config="gcnn3", dataset="tosca_mixed"),
     Experiment(
         "t4.5-full", "4.5", "Our method", "train", 60.82, config="tosca", dataset="tosca_mixed"
