@@ -25,13 +25,19 @@ from shapecorr.evaluate import write_evaluation
 from shapecorr.train import cache_files
 
 
+def _metas(cache_dir) -> list[tuple[Path, dict]]:
+    """(path, meta) of every cached shape, without reading any arrays."""
+    return [(path, cache.read_meta(path)) for path in cache_files(cache_dir)]
+
+
 def _cached(cache_dir, split: str | None):
-    """(path, descriptors, names, labels, meta) of each cached shape of ``split``."""
-    out = []
-    for path in cache_files(cache_dir):
-        d, names, labels, meta = cache.read_descriptors(path)
-        if split is None or meta.get("split") == split:
-            out.append((path, d, names, labels, meta))
+    """(path, descriptors, names, labels, meta) of each cached shape of ``split``; only
+    those shapes' descriptors are read."""
+    out = [
+        (path, *cache.read_descriptors(path))
+        for path, meta in _metas(cache_dir)
+        if split is None or meta.get("split") == split
+    ]
     if not out:
         raise ValueError(f"no {split or ''} shapes in {cache_dir}")
     return out
@@ -51,7 +57,7 @@ def _meshes(cache_dir, sizes: dict[str, int], dataset) -> dict[str, tuple]:
     cache was precomputed from). A shape whose vertex count differs from the cache's
     raises ``ValueError``: the dataset is not the one the cache was made from."""
     if dataset is None:
-        dataset = _cached(cache_dir, None)[0][4].get("dataset")
+        dataset = _metas(cache_dir)[0][1].get("dataset")
     if not isinstance(dataset, datasets.Dataset):
         try:
             dataset = datasets.by_name(dataset)
@@ -81,8 +87,9 @@ def _reference_descriptors(cache_dir, shapes, blocks: tuple[str, ...]) -> np.nda
     order, as every shape's); computed with the cache's settings when the reference is not
     one of the cached shapes (FAUST_5k)."""
     meta = shapes[0][4]
-    for _, d, names, _, m in _cached(cache_dir, None):
+    for path, m in _metas(cache_dir):
         if m.get("name") == meta.get("reference"):
+            d, names, _, _ = cache.read_descriptors(path)
             return d[:, np.isin(names, blocks)]
     import shapecorr_rs as sc
 
@@ -153,7 +160,7 @@ def forest_predictions(
     (default: all of them), scored on the ``split`` shapes of ``cache_dir``."""
     train = _cached(train_cache or cache_dir, "train")
     if train_cache is not None:
-        _check_same_setup(train_cache, cache_dir, train[0][4], _cached(cache_dir, None)[0][4])
+        _check_same_setup(train_cache, cache_dir, train[0][4], _metas(cache_dir)[0][1])
     names = train[0][2]
     cols = np.ones(len(names), bool) if descriptors is None else np.isin(names, descriptors)
     if not cols.any():

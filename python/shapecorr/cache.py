@@ -243,6 +243,12 @@ class CachedSample:
         return out if device is None else tuple(t.to(device) for t in out)
 
 
+def read_meta(path: Path) -> dict:
+    """The meta of a cache file (split, name, settings) without reading its arrays."""
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(str(z["meta"]))
+
+
 def read_descriptors(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """(descriptors (V, D) float32, descriptor_names (D,), labels (V,) int64, meta) of a
     cache file, without reading its patch operator."""

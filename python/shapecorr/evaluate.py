@@ -54,9 +54,9 @@ def predict_cache(
     shapes of ``split`` (all shapes if None)."""
     out = {}
     for path in cache_files(cache_dir):
+        if split is not None and cache.read_meta(path).get("split") != split:
+            continue  # without reading the other splits' patch operators
         s = cache.read_sample(path)
-        if split is not None and s.meta.get("split") != split:
-            continue
         if int(s.meta.get("n_classes", -1)) != model.n_classes:
             raise ValueError(
                 f"{path.name} has labels over {s.meta.get('n_classes')} reference vertices, "
