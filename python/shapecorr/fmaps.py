@@ -201,20 +201,12 @@ def descriptor_fmap(
     h += np.diag(w_lap * ((lam_t[None, :] - lam_s[:, None]) ** 2).ravel())
     rhs = (a_s @ a_t.T).ravel()
     some = slice(None, None, operator_step)
-    if w_dcomm:
-        for o_t, o_s in zip(
-            multiplication_operators(target, dt[:, some], k),
-            multiplication_operators(source, ds[:, some], k),
-            strict=True,
-        ):
-            h += w_dcomm * _commutator_normal(o_t, o_s)
-    if w_orient:
-        for o_t, o_s in zip(
-            orientation_operators(target, dt[:, some], k),
-            orientation_operators(source, ds[:, some], k),
-            strict=True,
-        ):
-            h += w_orient * _commutator_normal(o_t, o_s)
+    terms = ((w_dcomm, multiplication_operators), (w_orient, orientation_operators))
+    for weight, operators in terms:
+        if weight:
+            ops_t, ops_s = operators(target, dt[:, some], k), operators(source, ds[:, some], k)
+            for o_t, o_s in zip(ops_t, ops_s, strict=True):
+                h += weight * _commutator_normal(o_t, o_s)
     return np.linalg.solve(h, rhs).reshape(k, k)
 
 
