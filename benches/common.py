@@ -3,16 +3,18 @@ never copied) and a record of the machine they ran on."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 from pathlib import Path
 
 import shapecorr_rs as sc
+from shapecorr import provenance
 from shapecorr.datasets import data_root
 
 FAUST_REL = Path("MPI-FAUST") / "training" / "registrations" / "tr_reg_000.ply"
 
-__all__ = ["FAUST_REL", "data_root", "load", "machine_info"]
+__all__ = ["FAUST_REL", "data_root", "load", "machine_info", "write_json"]
 
 
 def load(mesh_arg: str | None) -> tuple[sc.Mesh, str]:
@@ -32,15 +34,10 @@ def load(mesh_arg: str | None) -> tuple[sc.Mesh, str]:
 
 
 def machine_info() -> dict:
-    """CPU model, usable cores, load average at the start, Python and platform."""
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """CPU model, usable cores, load average at the start, Python and platform (and the GPU
+    when torch sees one), from :func:`shapecorr.provenance.machine` plus what a timing
+    needs."""
+    base = provenance.machine()
     try:
         nproc = len(os.sched_getaffinity(0))
     except AttributeError:
@@ -49,10 +46,20 @@ def machine_info() -> dict:
         load_avg = os.getloadavg()
     except OSError:
         load_avg = None
-    return {
+    info = {
         "nproc": nproc,
-        "cpu_model": model,
+        "cpu_model": base["cpu"],
         "load_avg_at_start": load_avg,
-        "python": platform.python_version(),
+        "python": base["python"],
         "platform": platform.platform(),
     }
+    return info | ({"gpu": base["gpu"]} if "gpu" in base else {})
+
+
+def write_json(doc: dict, dest: str) -> None:
+    """A bench's results as JSON to the file ``dest``, or to stdout for ``-``."""
+    text = json.dumps(doc, indent=2, default=float)
+    if dest == "-":
+        print(text)
+    else:
+        Path(dest).write_text(text + "\n")

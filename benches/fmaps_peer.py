@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import machine_info
+from common import machine_info, write_json
 
 import shapecorr_rs as sc
 from shapecorr import cache, datasets, fmaps, metrics
@@ -153,8 +153,7 @@ def main() -> int:
     }
     print(json.dumps({k: summary[k] for k in ("mean_zoomout_agreement", "mean")}, indent=1))
     if ns.json:
-        with open(ns.json, "w") as f:
-            json.dump(summary, f, indent=1)
+        write_json(summary, ns.json)
     return 0
 
 

@@ -23,16 +23,18 @@ copied; without it a synthetic sphere is used and the output says so.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-from common import load, machine_info  # benches/common.py (the script folder is on sys.path)
+from common import (  # benches/common.py (the script folder is on sys.path)
+    load,
+    machine_info,
+    write_json,
+)
 
 import shapecorr_rs as sc
 
@@ -514,11 +516,7 @@ def main(argv=None) -> int:
 
     report(res)
     if args.json:
-        text = json.dumps(res, indent=2, default=float)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_json(res, args.json)
     return 0
 
 

@@ -65,7 +65,11 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
-from common import load, machine_info  # benches/common.py (the script folder is on sys.path)
+from common import (  # benches/common.py (the script folder is on sys.path)
+    load,
+    machine_info,
+    write_json,
+)
 
 import shapecorr_rs as sc
 from shapecorr import spectral
@@ -580,11 +584,7 @@ def main(argv=None) -> int:
     res["machine"]["load_avg_at_end"] = os.getloadavg()
     report(res)
     if args.json:
-        text = json.dumps(res, indent=2, default=float)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_json(res, args.json)
     return 0
 
 

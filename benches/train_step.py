@@ -40,7 +40,11 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 import torch.nn.functional as F
-from common import FAUST_REL, data_root  # benches/common.py (the script folder is on sys.path)
+from common import (  # benches/common.py (the script folder is on sys.path)
+    FAUST_REL,
+    data_root,
+    write_json,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 BLOCK_WIDTHS = {"gv": 150, "hks": 101, "wks": 100, "shot": 544}
@@ -322,11 +326,7 @@ def main() -> None:
             print(f"{r['name']:<38}{r['fwd_bwd_s']:>10.3f}")
     if args.json:
         doc = {"machine": machine, "config": args.config, "ours": ours, "reference": ref}
-        text = json.dumps(doc, indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+        write_json(doc, args.json)
 
 
 if __name__ == "__main__":
