@@ -27,6 +27,18 @@ def faust_path() -> Path:
     return FAUST_000
 
 
+def precomputed_cache(tmp_path_factory, dataset) -> Path:
+    """A small dataset precomputed into a fresh folder (60 eigenpairs, radius 3 %)."""
+    from shapecorr import cache
+    from shapecorr.precompute import precompute_dataset
+
+    out = tmp_path_factory.mktemp("cache")
+    config = cache.PrecomputeConfig(n_eigen=60, radius=0.03)
+    report = precompute_dataset(dataset, out, config, progress=False)
+    assert report.ok, report.summary()
+    return out
+
+
 def sphere(subdivisions: int = 4, radius: float = 1.0):
     s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
     return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)

@@ -8,6 +8,8 @@ import shutil
 import numpy as np
 import pytest
 
+from conftest import precomputed_cache
+
 pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
@@ -21,7 +23,6 @@ from shapecorr import (  # noqa: E402
     forest,
     metrics,
 )
-from shapecorr.precompute import precompute_dataset  # noqa: E402
 
 N_VERTICES = 1000
 FMAP = fmaps.FmapConfig(k=20, zoomout_to=50, n_eigen=50)
@@ -34,11 +35,7 @@ def dataset():
 
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory, dataset):
-    out = tmp_path_factory.mktemp("cache")
-    config = cache.PrecomputeConfig(n_eigen=60, radius=0.03)
-    report = precompute_dataset(dataset, out, config, progress=False)
-    assert report.ok, report.summary()
-    return out
+    return precomputed_cache(tmp_path_factory, dataset)
 
 
 def test_functional_maps_baseline_scores_well(cache_dir, dataset, tmp_path):

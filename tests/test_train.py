@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import precomputed_cache
+
 torch = pytest.importorskip("torch")
 
-from shapecorr import cache, datasets, evaluate, network, train  # noqa: E402
-from shapecorr.precompute import precompute_dataset  # noqa: E402
+from shapecorr import datasets, evaluate, network, train  # noqa: E402
 
 N_VERTICES = 1000
 NET = network.NetworkConfig(descriptors=("gv", "hks", "shot"), gc_widths=(16, 16, 16), dropout=0.1)
@@ -26,11 +27,7 @@ def dataset():
 
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory, dataset):
-    out = tmp_path_factory.mktemp("cache")
-    config = cache.PrecomputeConfig(n_eigen=60, radius=0.03)
-    report = precompute_dataset(dataset, out, config, progress=False)
-    assert report.ok, report.summary()
-    return out
+    return precomputed_cache(tmp_path_factory, dataset)
 
 
 def _weights(run):
