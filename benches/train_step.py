@@ -2,7 +2,7 @@
 
     python benches/train_step.py [--config configs/full.toml] [--cache FILE.npz]
         [--device cpu|cuda] [--threads N] [--repeat N] [--ref-repeat N] [--vertices N]
-        [--layers] [--json OUT|-]
+        [--layers] [--bf16] [--json OUT|-]
 
 A step is forward, softmax cross-entropy over all V vertices, backward and one Adam step. Ours
 is :func:`shapecorr.network.build_model`: spectral GC layers with the precomputed transposes
@@ -17,6 +17,9 @@ descriptors of the config's width (795 for gv + HKS + SHOT): the timing does not
 descriptor values. ``--cache`` reads a precomputed sample instead. ``--vertices N`` keeps the
 first N vertices' disks (rows and columns of the operator) to run both at a reduced size.
 ``--layers`` also times each GC layer alone (forward + backward) for every algorithm.
+``--bf16`` also times our step under bfloat16 autocast (``shapecorr train --precision bf16``:
+dense products in bf16, sparse patch products and the loss in float32) and prints its speed-up
+over our float32 step.
 
 Each side runs in its own process, so each reports its own peak memory (resident set size on
 the CPU, ``torch.cuda.max_memory_allocated`` on CUDA). Times are medians over the repeats after
@@ -176,7 +179,8 @@ def run_side(args) -> dict:
         "device": str(device),
     }
 
-    if args.only == "ours":
+    bf16 = args.only == "ours-bf16"
+    if args.only in ("ours", "ours-bf16"):
         op = TorchPatchOperator.from_scipy(m, n_rho, n_theta, device)
         t = time.perf_counter()
         spec = op.spectral()
@@ -204,7 +208,9 @@ def run_side(args) -> dict:
 
     def step():
         opt.zero_grad(set_to_none=True)
-        loss = F.cross_entropy(forward(), labels, ignore_index=-1)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            logits = forward()
+        loss = F.cross_entropy(logits.float(), labels, ignore_index=-1)
         loss.backward()
         opt.step()
         return loss
@@ -216,7 +222,7 @@ def run_side(args) -> dict:
     result["step_s"], result["step_all_s"] = timed(step, repeat, device, warm_up=False)
     result["peak_mb"] = peak_memory_mb(device)
 
-    if args.layers:
+    if args.layers and not bf16:
         result["layers"] = []
         widths = [x.shape[1] if net.input_linear is None else net.input_linear, *net.gc_widths]
         for c_in, c_out in zip(widths[:-1], widths[1:], strict=True):
@@ -286,7 +292,10 @@ def main() -> None:
     parser.add_argument("--ref-repeat", type=int, default=2, help="timed steps, reference")
     parser.add_argument("--vertices", type=int, help="keep only the first N vertices")
     parser.add_argument("--layers", action="store_true", help="also time each GC layer")
-    parser.add_argument("--only", choices=["ours", "reference"], help=argparse.SUPPRESS)
+    parser.add_argument("--bf16", action="store_true", help="also time ours under bf16 autocast")
+    parser.add_argument(
+        "--only", choices=["ours", "reference", "ours-bf16"], help=argparse.SUPPRESS
+    )
     parser.add_argument("--json", help="write the results as JSON to this file ('-': stdout)")
     args = parser.parse_args()
 
@@ -298,6 +307,7 @@ def main() -> None:
 
     ours = run_child(args, "ours")
     ref = run_child(args, "reference")
+    half = run_child(args, "ours-bf16") if args.bf16 else None
     machine = f"{platform.node()} {platform.processor() or platform.machine()}, " + (
         f"{os.cpu_count()} CPUs" if args.device == "cpu" else args.device
     )
@@ -312,10 +322,18 @@ def main() -> None:
         f"once in {ours['spectral_build_s']:.2f} s"
     )
     print(f"{'training step':<38}{'median s':>10}{'peak MB':>10}  repeats")
-    for name, r in (("ours (shapecorr.network)", ours), ("naive torch reference", ref)):
+    sides = [("ours (shapecorr.network)", ours), ("naive torch reference", ref)]
+    if half:
+        sides.append(("ours, bf16 autocast", half))
+    for name, r in sides:
         print(f"{name:<38}{r['step_s']:>10.3f}{r['peak_mb']:>10.0f}  {len(r['step_all_s'])}")
     print(f"speed-up: {ref['step_s'] / ours['step_s']:.1f}x")
     print(f"first-step loss: ours {ours['first_loss']:.6f}, reference {ref['first_loss']:.6f}")
+    if half:
+        print(
+            f"bf16 autocast: {ours['step_s'] / half['step_s']:.2f}x our float32 step, "
+            f"first-step loss {half['first_loss']:.6f}"
+        )
     if args.layers:
         print(f"{'GC layer fwd+bwd':<38}{'median s':>10}")
         for r in ours["layers"] + ref["layers"]:
@@ -326,6 +344,8 @@ def main() -> None:
             print(f"{r['name']:<38}{r['fwd_bwd_s']:>10.3f}")
     if args.json:
         doc = {"machine": machine, "config": args.config, "ours": ours, "reference": ref}
+        if half:
+            doc["ours_bf16"] = half
         write_json(doc, args.json)
 
 

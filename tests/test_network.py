@@ -3,6 +3,7 @@ reference, gradients, rotation invariance, every experiment config, descriptor s
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -272,6 +273,41 @@ def test_every_experiment_config_builds_and_trains_one_step():
         loss = torch.nn.functional.cross_entropy(logits, labels, ignore_index=-1)
         loss.backward()
         assert all(p.grad is not None for p in model.parameters()), path.name
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_every_config_under_bf16_autocast_follows_float32(algorithm):
+    """bf16 autocast (``shapecorr train --precision bf16``) computes the same function to
+    bfloat16's precision, for every architecture, and leaves the parameters and their
+    gradients in float32."""
+    V, n_classes = 50, 11
+    op = TorchPatchOperator.from_scipy(random_patch_matrix(V, 5, 16), 5, 16)
+    descriptors, names = tiny_descriptors(V)
+    labels = torch.from_numpy(np.random.default_rng(0).integers(0, n_classes, size=V))
+    for path in CONFIGS:
+        net, train = load_config(path)
+        net = dataclasses.replace(net, gc_algorithm=algorithm)
+        x = torch.from_numpy(select_descriptors(descriptors, names, net.descriptors))
+        torch.manual_seed(train.seed)
+        model = build_model(net, x.shape[1], n_classes).eval()
+        grads = []
+        for enabled in (False, True):
+            model.zero_grad()
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
+                logits = model(x, op)
+            assert logits.dtype == (torch.bfloat16 if enabled else torch.float32), path.name
+            torch.nn.functional.cross_entropy(logits.float(), labels).backward()
+            grads.append([p.grad.clone() for p in model.parameters()])
+            if not enabled:
+                reference = logits.detach()
+        scale = reference.abs().max()
+        assert (logits.float() - reference).abs().max() < 0.05 * scale, path.name
+        # Elementwise the gradients may differ where rounding changes the rotation that
+        # angular max-pooling keeps; as directions they agree.
+        assert all(g.dtype == torch.float32 for g in grads[1]), path.name
+        g32, g16 = (torch.cat([g.flatten() for g in gs]) for gs in grads)
+        cosine = float(g32 @ g16 / (g32.norm() * g16.norm()))
+        assert cosine > 0.98, (path.name, cosine)
 
 
 def test_full_config_is_the_thesis_model():

@@ -45,6 +45,39 @@ def test_training_learns_far_above_chance(cache_dir, tmp_path):
     assert lines[0].startswith("epoch,train_loss") and len(lines) == 26
 
 
+def test_bf16_training_learns_and_each_epoch_says_its_precision(cache_dir, tmp_path):
+    """Two float32 epochs, then resumed under bf16 autocast: it still learns, and the metrics
+    log keeps which precision trained each epoch."""
+    run = tmp_path / "run"
+    train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=2), progress=False)
+    rows = train.train(
+        cache_dir,
+        run,
+        NET,
+        dataclasses.replace(TRAIN, epochs=25),
+        progress=False,
+        resume=True,
+        precision="bf16",
+    )
+    assert [r["precision"] for r in rows] == ["fp32"] * 2 + ["bf16"] * 23
+    assert rows[-1]["test_accuracy"] > 50 / N_VERTICES, rows[-1]
+    header, *lines = (run / "metrics.csv").read_text().splitlines()
+    assert header.endswith(",precision") and lines[-1].endswith(",bf16") and len(lines) == 25
+    with pytest.raises(ValueError, match="precision"):
+        train.train(cache_dir, run, NET, TRAIN, progress=False, precision="fp16")
+
+
+def test_metrics_log_of_a_run_from_before_the_precision_column_still_writes(tmp_path):
+    old = {"epoch": 1, "train_loss": 1.0, "seconds": 2.0}
+    new = {**old, "epoch": 2, "precision": "bf16"}
+    train._write_metrics(tmp_path / "m.csv", [old, new])
+    assert (tmp_path / "m.csv").read_text().splitlines() == [
+        "epoch,train_loss,seconds,precision",
+        "1,1.0,2.0,",
+        "2,1.0,2.0,bf16",
+    ]
+
+
 def test_a_crashed_run_resumes_to_the_same_weights(cache_dir, tmp_path):
     whole = tmp_path / "whole"
     rows = train.train(cache_dir, whole, NET, TRAIN, progress=False)

@@ -187,6 +187,7 @@ def train_command(ns: argparse.Namespace) -> int:
         resume=ns.resume,
         progress=not ns.quiet,
         operator_memory=ns.operator_memory * 1e9,
+        precision=ns.precision,
     )
     print(f"model: {run / 'model.pt'}, metrics: {run / 'metrics.csv'}")
     return 0
@@ -324,6 +325,13 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--lr", type=float, default=None, help="override the config's learning rate")
     t.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1")
     t.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    t.add_argument(
+        "--precision",
+        default="fp32",
+        choices=["fp32", "bf16"],
+        help="training steps in float32 (default) or under bfloat16 autocast (faster on "
+        "CPUs with AVX-512 BF16 and on recent GPUs; tests stay float32)",
+    )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument(
         "--operator-memory",

@@ -353,7 +353,9 @@ def _write_rows(path: Path, rows: list[dict]) -> None:
 
     buf = io.StringIO()
     if rows:
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w = csv.DictWriter(
+            buf, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval=""
+        )
         w.writeheader()
         w.writerows(rows)
     cache.write_atomic_bytes(path, buf.getvalue().encode())

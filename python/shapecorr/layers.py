@@ -75,7 +75,10 @@ class _SparseMatmul(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, matrix, matrix_t):
         ctx.matrix_t = matrix_t
-        return _spmm(matrix, x)
+        # Under autocast, addmm would be cast to bf16, which converts the whole sparse matrix
+        # on every call; the sparse products stay in the operator's precision instead.
+        with torch.autocast(x.device.type, enabled=False):
+            return _spmm(matrix, x)
 
     @staticmethod
     def backward(ctx, grad):
@@ -88,11 +91,12 @@ def sparse_matmul(matrix: torch.Tensor, matrix_t: torch.Tensor, x: torch.Tensor)
     """M @ x, differentiable in x only.
 
     matrix: (N, K) sparse CSR; matrix_t: (K, N) sparse CSR holding Mᵀ (its backward);
-    x: (K, C) dense, same dtype and device. Returns (N, C) dense.
+    x: (K, C) dense on the same device, cast to M's dtype (a bf16 activation under autocast
+    becomes float32; the gradient is cast back). Returns (N, C) dense in M's dtype.
     """
     if x.dim() != 2 or x.shape[0] != matrix.shape[1]:
         raise ValueError(f"x must have shape ({matrix.shape[1]}, C), got {tuple(x.shape)}")
-    return _SparseMatmul.apply(x.contiguous(), matrix, matrix_t)
+    return _SparseMatmul.apply(x.to(matrix.dtype).contiguous(), matrix, matrix_t)
 
 
 def _csr_to_torch(m: sp.csr_array, device=None) -> torch.Tensor:
@@ -444,7 +448,7 @@ class GeodesicConv(nn.Module):
             raise ValueError(
                 f"input must have shape ({op.n_vertices}, {self.in_channels}), got {tuple(x.shape)}"
             )
-        if x.dtype != op.dtype:
+        if x.dtype != op.dtype and not torch.is_autocast_enabled(x.device.type):
             raise ValueError(f"input is {x.dtype}, the patch operator {op.dtype}")
         if self.algorithm == "spectral":
             out = self._spectral(x, op)

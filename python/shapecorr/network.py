@@ -341,7 +341,9 @@ class ConcatLinear(nn.Module):
             raise ValueError(f"expected {len(self.in_dims)} inputs, got {len(xs)}")
         out = torch.addmm(self.bias, xs[0], self.weights[0].t())
         for x, w in zip(xs[1:], self.weights[1:], strict=True):
-            out = out.addmm_(x, w.t())  # in place: addmm's backward does not need its input
+            # In place: addmm's backward does not need its input. Autocast does not cast
+            # in-place products, so the operands follow ``out`` (bf16 under autocast).
+            out = out.addmm_(x.to(out.dtype), w.t().to(out.dtype))
         return out
 
 

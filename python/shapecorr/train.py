@@ -38,6 +38,7 @@ from shapecorr.layers import TorchPatchOperator
 from shapecorr.network import NetworkConfig, TrainConfig, build_model, select_descriptors
 
 CHECKPOINT_VERSION = 1
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass
@@ -119,9 +120,15 @@ class OperatorBudget:
             shape.op.release_spectral()
 
 
-def step_loss(model, shape: Shape) -> tuple[torch.Tensor, int, int]:
-    """(cross-entropy over the labelled vertices, #correct, #labelled) for one shape."""
-    logits = model(shape.x, shape.op)
+def step_loss(model, shape: Shape, precision: str = "fp32") -> tuple[torch.Tensor, int, int]:
+    """(cross-entropy over the labelled vertices, #correct, #labelled) for one shape.
+
+    ``precision="bf16"`` runs the forward under bf16 autocast (dense products in bfloat16,
+    the sparse patch products and the loss in float32); ``"fp32"`` runs it in float32.
+    """
+    with autocast(shape.x.device, precision):
+        logits = model(shape.x, shape.op)
+    logits = logits.float()  # the softmax over thousands of classes in float32
     known = shape.labels >= 0
     loss = F.cross_entropy(logits[known], shape.labels[known])
     correct = int((logits[known].argmax(dim=1) == shape.labels[known]).sum())
@@ -152,6 +159,13 @@ def predict(model, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
     return F.log_softmax(model(x, op), dim=1)
 
 
+def autocast(device: torch.device, precision: str):
+    """The autocast context of ``precision`` ("fp32": none, "bf16": bfloat16) on ``device``."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
 def _save_atomic(obj, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -160,10 +174,16 @@ def _save_atomic(obj, path: Path) -> None:
 
 def _write_metrics(path: Path, rows: list[dict]) -> None:
     out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=list(rows[0]))
+    writer = csv.DictWriter(out, fieldnames=metrics_fields(rows), restval="")
     writer.writeheader()
     writer.writerows(rows)
     cache.write_atomic_bytes(path, out.getvalue().encode())
+
+
+def metrics_fields(rows: list[dict]) -> list[str]:
+    """Every key of the metrics rows, in order of first appearance (rows written before a
+    column existed leave it empty)."""
+    return list(dict.fromkeys(k for r in rows for k in r))
 
 
 def _order(n: int, seed: int, epoch: int) -> list[int]:
@@ -221,6 +241,7 @@ def train(
     log: Callable[[str], None] = lambda m: tqdm.write(m, file=sys.stderr),
     after_step: Callable[[int, int], None] | None = None,
     operator_memory: float = 8e9,
+    precision: str = "fp32",
 ) -> list[dict]:
     """Train ``network`` on the cache's training shapes for ``training.epochs`` epochs,
     testing on its test shapes after each epoch; returns the metrics rows.
@@ -228,8 +249,13 @@ def train(
     ``after_step(epoch, step)`` is called after each optimiser step (tests use it to stop a
     run part-way). With ``resume``, training continues after the epoch of ``run_dir/last.pt``.
     ``operator_memory`` (bytes) bounds the spectral patch operators kept between epochs
-    (:class:`OperatorBudget`).
+    (:class:`OperatorBudget`). ``precision`` ("fp32" or "bf16", :func:`step_loss`) applies to
+    the training steps; the test pass after each epoch always runs in float32. It is a
+    run-time choice like ``device``: a resumed run may change it, and each metrics row says
+    which precision its epoch trained in.
     """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     run = Path(run_dir)
     dev = resolve_device(device)
     rank, world = _distributed(dev)
@@ -316,7 +342,7 @@ def train(
         )
         for step, i in enumerate(bar):
             optimizer.zero_grad(set_to_none=True)
-            loss, c, n = step_loss(trained, train_set[i])
+            loss, c, n = step_loss(trained, train_set[i], precision)
             loss.backward()
             optimizer.step()
             budget.after_use(train_set[i])
@@ -343,6 +369,7 @@ def train(
             "test_loss": test_loss,
             "test_accuracy": test_acc,
             "seconds": time.perf_counter() - t0,
+            "precision": precision,
         }
         rows.append(row)
         if rank == 0:
