@@ -14,8 +14,10 @@ explicitly rolled filters, and ``nn.Linear`` on the concatenation.
 The shape is tr_reg_000 from ``$SHAPECORR_DATA`` (default ``<repo>/../shared/data``) with its
 real patch operator (radius 1 % of the geodesic diameter, 5 × 16 bins) and random
 descriptors of the config's width (795 for gv + HKS + SHOT): the timing does not depend on
-descriptor values. ``--cache`` reads a precomputed sample instead. ``--vertices N`` keeps the
-first N vertices' disks (rows and columns of the operator) to run both at a reduced size.
+descriptor values. ``--cache`` reads a precomputed sample instead, ``--synthetic N`` a built-in
+synthetic figure of about N vertices (for machines without the benchmark data).
+``--vertices N`` keeps the first N vertices' disks (rows and columns of the operator) to run
+both at a reduced size.
 ``--layers`` also times each GC layer alone (forward + backward) for every algorithm.
 ``--bf16`` also times our step under bfloat16 autocast (``shapecorr train --precision bf16``:
 dense products in bf16, sparse patch products and the loss in float32) and prints its speed-up
@@ -68,14 +70,23 @@ def load_inputs(args, blocks):
     else:
         import shapecorr_rs as sc
 
-        path = data_root() / FAUST_REL
-        if not path.is_file():
-            raise SystemExit(f"no FAUST mesh at {path}: set SHAPECORR_DATA or pass --cache")
-        op = sc.load_mesh(path).patch_operator(0.01)
+        if args.synthetic:
+            from shapecorr import datasets
+
+            sample = datasets.synthetic(n_shapes=1, n_test=0, n_vertices=args.synthetic).samples[0]
+            mesh, path = sc.Mesh(*sample.arrays()), f"synthetic figure ({args.synthetic} vertices)"
+        else:
+            path = data_root() / FAUST_REL
+            if not path.is_file():
+                raise SystemExit(
+                    f"no FAUST mesh at {path}: set SHAPECORR_DATA, or pass --cache or --synthetic"
+                )
+            mesh = sc.load_mesh(path)
+        op = mesh.patch_operator(0.01)
         m, n_rho, n_theta = op.matrix, op.n_rho, op.n_theta
         width = sum(BLOCK_WIDTHS[b] for b in blocks)
         x = np.random.default_rng(0).normal(size=(m.shape[1], width)).astype(np.float32)
-        labels = np.arange(m.shape[1])  # tr_reg_000 is the reference shape
+        labels = np.arange(m.shape[1])  # the shape is its own reference
         source = f"{path} with RANDOM {width}-d descriptors (timing does not depend on values)"
     if args.vertices:
         n = min(args.vertices, m.shape[1])
@@ -272,7 +283,8 @@ def run_side(args) -> dict:
 
 def run_child(args, side: str) -> dict:
     cmd = [sys.executable, __file__, "--only", side, "--json", "-"]
-    for flag in ("config", "cache", "device", "threads", "repeat", "ref_repeat", "vertices"):
+    flags = ("config", "cache", "device", "threads", "repeat", "ref_repeat", "vertices")
+    for flag in (*flags, "synthetic"):
         value = getattr(args, flag)
         if value not in (None, False):
             cmd += [f"--{flag.replace('_', '-')}", str(value)]
@@ -291,6 +303,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=5, help="timed steps, ours")
     parser.add_argument("--ref-repeat", type=int, default=2, help="timed steps, reference")
     parser.add_argument("--vertices", type=int, help="keep only the first N vertices")
+    parser.add_argument(
+        "--synthetic", type=int, metavar="N", help="a built-in synthetic figure of about N vertices"
+    )
     parser.add_argument("--layers", action="store_true", help="also time each GC layer")
     parser.add_argument("--bf16", action="store_true", help="also time ours under bf16 autocast")
     parser.add_argument(

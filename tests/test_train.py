@@ -142,6 +142,20 @@ def test_evaluate_and_match_end_to_end(cache_dir, tmp_path, dataset):
     assert err.mean() < 0.1
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_training_on_cuda_learns_and_the_model_evaluates_on_the_cpu(cache_dir, tmp_path, precision):
+    run = tmp_path / "run"
+    config = dataclasses.replace(TRAIN, epochs=25)
+    rows = train.train(
+        cache_dir, run, NET, config, device="cuda", progress=False, precision=precision
+    )
+    assert rows[-1]["test_accuracy"] > 50 / N_VERTICES, rows[-1]
+    results = evaluate.evaluate_model(run / "model.pt", cache_dir, tmp_path / "eval", device="cpu")
+    cpu_accuracy = results["sqrt_area"].pooled_accuracy
+    assert abs(cpu_accuracy - rows[-1]["test_accuracy"]) < 0.02, (cpu_accuracy, rows[-1])
+
+
 def test_torchrun_trains_with_two_processes(cache_dir, tmp_path):
     """DistributedDataParallel on the CPU (gloo): two ranks, one run folder written by rank 0."""
     import subprocess
