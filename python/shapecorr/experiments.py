@@ -143,9 +143,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         30.22,
         dataset="tosca_mixed",
         options=("--zoomout-samples", "5000"),
-        why="Cats and horses are far from isometric to the reference dog0, which a functional "
-        "map assumes, and ZoomOut saw 5000 sampled vertices per step (docs/baselines.md). "
-        "One fixed split, where the thesis averaged 5 test sets × 3 repeats.",
+        why="The maps fail across classes: a cat or horse is not near-isometric to the "
+        "reference dog0, which a functional map assumes. Into a reference of their own class "
+        "the same shapes score 3.2–41.3 % exact (16.3 % on average) and cat2 → cat0 lands "
+        "73 % of points within 0.05 √area, against 28 % into dog0 "
+        "(benches/tosca_fmap_classes.py, docs/baselines.md). One fixed split, where the "
+        "thesis averaged 5 test sets × 3 repeats.",
     ),
     Experiment(
         "t4.5-forest",
