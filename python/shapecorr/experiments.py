@@ -78,7 +78,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         why="Above the thesis. Ours votes over 16 trees on all 795 descriptor dimensions, SHOT "
         "included; the thesis gives neither its forest's features nor its size.",
     ),
-    Experiment("t4.1-gcnn3", "4.1", "GCNN3", "train", 60.27, config="gcnn3"),
+    Experiment(
+        "t4.1-gcnn3",
+        "4.1",
+        "GCNN3",
+        "train",
+        60.27,
+        config="gcnn3",
+        why="Trained for a few of the 100 epochs on 2 CPU cores. The recorded run (commit "
+        "09c97b0) also had dropout 0.5 before each GC layer, which Masci et al.'s network "
+        "does not have; configs/gcnn3.toml now has none, and this row awaits a re-run.",
+    ),
     Experiment(
         "t4.1-full",
         "4.1",

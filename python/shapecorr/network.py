@@ -60,6 +60,9 @@ PRESETS: dict[str, dict] = {
         "concat": False,
         "batch_norm": False,
         "classifier_hidden": 256,
+        # No dropout: the thesis introduces dropout as new relative to GCNN (§1, §3), and
+        # Masci's published FAUST training code has none.
+        "dropout": 0.0,
     },
 }
 
