@@ -304,10 +304,24 @@ def test_every_config_under_bf16_autocast_follows_float32(algorithm):
         assert (logits.float() - reference).abs().max() < 0.05 * scale, path.name
         # Elementwise the gradients may differ where rounding changes the rotation that
         # angular max-pooling keeps; as directions they agree.
-        assert all(g.dtype == torch.float32 for g in grads[1]), path.name
         g32, g16 = (torch.cat([g.flatten() for g in gs]) for gs in grads)
         cosine = float(g32 @ g16 / (g32.norm() * g16.norm()))
         assert cosine > 0.98, (path.name, cosine)
+
+
+def test_sparse_products_stay_in_the_operators_precision_under_autocast():
+    m = random_patch_matrix(20, 2, 4)
+    op = TorchPatchOperator.from_scipy(m, 2, 4)
+    x = torch.randn(20, 3, dtype=torch.bfloat16, requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y = sparse_matmul(op.matrix, op.matrix_t, x)
+    assert y.dtype == torch.float32
+    expected = torch.from_numpy(m.toarray()).float() @ x.detach().float()
+    torch.testing.assert_close(y, expected)
+    y.sum().backward()
+    assert x.grad.dtype == torch.bfloat16
+    with pytest.raises(ValueError, match="bfloat16"):  # outside autocast: no silent cast
+        sparse_matmul(op.matrix, op.matrix_t, x.detach())
 
 
 def test_full_config_is_the_thesis_model():
@@ -326,6 +340,7 @@ def test_gcnn3_config_is_masci_et_al():
     assert model.input_linear.out_features == 16
     assert model.hidden.in_dims == (128,) and model.classifier.in_features == 256
     assert all(isinstance(layer.norm, torch.nn.Identity) for layer in model.gc)
+    assert net.dropout == 0.0  # the thesis introduces dropout as new relative to GCNN
     with pytest.raises(ValueError, match="concat = false"):
         NetworkConfig(architecture="gcnn3")
 

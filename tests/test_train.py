@@ -67,6 +67,45 @@ def test_bf16_training_learns_and_each_epoch_says_its_precision(cache_dir, tmp_p
         train.train(cache_dir, run, NET, TRAIN, progress=False, precision="fp16")
 
 
+def test_step_loss_runs_the_forward_under_the_precision_asked_for(cache_dir):
+    shape = train.load_shapes(cache_dir, NET.descriptors, torch.device("cpu"))[0][0]
+    seen = []
+
+    def model(x, op):
+        seen.append(torch.is_autocast_enabled("cpu"))
+        return torch.zeros(x.shape[0], N_VERTICES, requires_grad=True)
+
+    for precision in ("fp32", "bf16"):
+        loss, _, _ = train.step_loss(model, shape, precision)
+        assert loss.dtype == torch.float32
+    assert seen == [False, True]
+
+
+def test_every_epoch_reaches_tensorboard_without_the_text_columns(cache_dir, tmp_path, monkeypatch):
+    """TensorBoard (when installed) gets each numeric metric; a string such as the precision
+    would make ``add_scalar`` raise after the first epoch."""
+    logged = []
+
+    class Board:
+        def add_scalar(self, key, value, step):
+            logged.append((key, float(value), step))  # as SummaryWriter does: float(value)
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(train, "_tensorboard", lambda path: Board())
+    config = dataclasses.replace(TRAIN, epochs=2)
+    train.train(cache_dir, tmp_path / "run", NET, config, progress=False)
+    assert {k for k, _, _ in logged} == {
+        "train_loss",
+        "train_accuracy",
+        "test_loss",
+        "test_accuracy",
+        "seconds",
+    }
+    assert sorted({s for _, _, s in logged}) == [1, 2]
+
+
 def test_metrics_log_of_a_run_from_before_the_precision_column_still_writes(tmp_path):
     old = {"epoch": 1, "train_loss": 1.0, "seconds": 2.0}
     new = {**old, "epoch": 2, "precision": "bf16"}

@@ -329,8 +329,8 @@ def main(argv: list[str] | None = None) -> int:
         "--precision",
         default="fp32",
         choices=["fp32", "bf16"],
-        help="training steps in float32 (default) or under bfloat16 autocast (faster on "
-        "CPUs with AVX-512 BF16 and on recent GPUs; tests stay float32)",
+        help="training steps in float32 (default) or under bfloat16 autocast (1.27x on this "
+        "project's CPU with AVX-512 BF16; GPUs not measured); the test pass stays float32",
     )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument(

@@ -91,12 +91,16 @@ def sparse_matmul(matrix: torch.Tensor, matrix_t: torch.Tensor, x: torch.Tensor)
     """M @ x, differentiable in x only.
 
     matrix: (N, K) sparse CSR; matrix_t: (K, N) sparse CSR holding Mᵀ (its backward);
-    x: (K, C) dense on the same device, cast to M's dtype (a bf16 activation under autocast
-    becomes float32; the gradient is cast back). Returns (N, C) dense in M's dtype.
+    x: (K, C) dense on the same device and in M's dtype; under autocast, a bf16 activation
+    is cast to M's dtype (and its gradient back). Returns (N, C) dense in M's dtype.
     """
     if x.dim() != 2 or x.shape[0] != matrix.shape[1]:
         raise ValueError(f"x must have shape ({matrix.shape[1]}, C), got {tuple(x.shape)}")
-    return _SparseMatmul.apply(x.to(matrix.dtype).contiguous(), matrix, matrix_t)
+    if x.dtype != matrix.dtype:
+        if not torch.is_autocast_enabled(x.device.type):
+            raise ValueError(f"x is {x.dtype}, the sparse matrix {matrix.dtype}")
+        x = x.to(matrix.dtype)
+    return _SparseMatmul.apply(x.contiguous(), matrix, matrix_t)
 
 
 def _csr_to_torch(m: sp.csr_array, device=None) -> torch.Tensor:

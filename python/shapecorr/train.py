@@ -389,7 +389,7 @@ def train(
             _write_metrics(run / "metrics.csv", rows)
             if board is not None:
                 for k, v in row.items():
-                    if k != "epoch":
+                    if k not in ("epoch", "precision"):  # scalars only
                         board.add_scalar(k, v, epoch + 1)
     if rank == 0:
         _save_atomic({**header, "model": model.state_dict(), "metrics": rows}, run / "model.pt")
