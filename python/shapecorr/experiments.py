@@ -85,9 +85,10 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         60.27,
         config="gcnn3",
-        why="Trained for a few of the 100 epochs on 2 CPU cores. The recorded run (commit "
-        "09c97b0) also had dropout 0.5 before each GC layer, which Masci et al.'s network "
-        "does not have; configs/gcnn3.toml now has none, and this row awaits a re-run.",
+        why="Trained for a few of the 100 epochs on 2 CPU cores; test accuracy was still "
+        "rising 1–3 points an epoch and equal to training accuracy. An earlier run with "
+        "dropout 0.5 before each GC layer, which Masci et al.'s network does not have, had "
+        "0.44 % after 6 epochs; without it, 6.60 %.",
     ),
     Experiment(
         "t4.1-full",
