@@ -167,6 +167,7 @@ def run_side(args) -> dict:
     """Time one side (``args.only``) in this process; returns its results."""
     from shapecorr.layers import GeodesicConv, TorchPatchOperator, sparse_matmul
     from shapecorr.network import build_model, load_config
+    from shapecorr.train import autocast
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -219,7 +220,7 @@ def run_side(args) -> dict:
 
     def step():
         opt.zero_grad(set_to_none=True)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+        with autocast(device, "bf16" if bf16 else "fp32"):  # as `shapecorr train` does
             logits = forward()
         loss = F.cross_entropy(logits.float(), labels, ignore_index=-1)
         loss.backward()

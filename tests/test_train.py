@@ -13,7 +13,7 @@ from conftest import precomputed_cache
 
 torch = pytest.importorskip("torch")
 
-from shapecorr import datasets, evaluate, network, train  # noqa: E402
+from shapecorr import cache, datasets, evaluate, network, train  # noqa: E402
 
 N_VERTICES = 1000
 NET = network.NetworkConfig(descriptors=("gv", "hks", "shot"), gc_widths=(16, 16, 16), dropout=0.1)
@@ -109,7 +109,7 @@ def test_every_epoch_reaches_tensorboard_without_the_text_columns(cache_dir, tmp
 def test_metrics_log_of_a_run_from_before_the_precision_column_still_writes(tmp_path):
     old = {"epoch": 1, "train_loss": 1.0, "seconds": 2.0}
     new = {**old, "epoch": 2, "precision": "bf16"}
-    train._write_metrics(tmp_path / "m.csv", [old, new])
+    cache.write_atomic_csv(tmp_path / "m.csv", [old, new])
     assert (tmp_path / "m.csv").read_text().splitlines() == [
         "epoch,train_loss,seconds,precision",
         "1,1.0,2.0,",

@@ -16,8 +16,10 @@ sum), ``patch_indices`` uint16 (int32 above 65536 vertices), ``patch_data`` floa
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import tempfile
@@ -218,6 +220,17 @@ def write_atomic_npy(path: Path, array: np.ndarray) -> None:
 
 def write_atomic_bytes(path: Path, data: bytes) -> None:
     _atomic(path, lambda f: f.write(data))
+
+
+def write_atomic_csv(path: Path, rows: list[dict]) -> None:
+    """``rows`` as CSV with a header of every key, in order of first appearance (a row
+    written before a column existed leaves it empty), atomically."""
+    out = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(out, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
+        writer.writeheader()
+        writer.writerows(rows)
+    write_atomic_bytes(path, out.getvalue().encode())
 
 
 @dataclass(frozen=True)

@@ -337,7 +337,7 @@ def run(
         if trained is None:
             raise ValueError(f"{evaluation} does not say how many epochs the model had")
         rows = rows[:trained]  # the model that was scored, not later epochs
-        _write_rows(dest / "metrics.csv", rows)
+        cache.write_atomic_csv(dest / "metrics.csv", rows)
         record["epochs_run"] = trained
         record["epochs_configured"] = _configured_epochs(exp.config)
         record["training_seconds"] = round(sum(float(r["seconds"]) for r in rows), 1)
@@ -360,19 +360,6 @@ def _check_matches(exp: Experiment, scored: dict, final: list[str]) -> None:
         problems.append(f"it is {scored.get('baseline') or 'a network'}'s, not {exp.method}'s")
     if problems:
         raise ValueError(f"runs/{exp.id}/evaluation.json is not {exp.id}'s: " + "; ".join(problems))
-
-
-def _write_rows(path: Path, rows: list[dict]) -> None:
-    import io
-
-    buf = io.StringIO()
-    if rows:
-        w = csv.DictWriter(
-            buf, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval=""
-        )
-        w.writeheader()
-        w.writerows(rows)
-    cache.write_atomic_bytes(path, buf.getvalue().encode())
 
 
 def _metrics_rows(path: Path) -> list[dict]:

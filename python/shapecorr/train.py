@@ -19,7 +19,6 @@ shape with DistributedDataParallel; rank 0 writes the files.
 
 from __future__ import annotations
 
-import csv
 import io
 import os
 import sys
@@ -159,10 +158,14 @@ def predict(model, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
     return F.log_softmax(model(x, op), dim=1)
 
 
-def autocast(device: torch.device, precision: str):
-    """The autocast context of ``precision`` ("fp32": none, "bf16": bfloat16) on ``device``."""
+def check_precision(precision: str) -> None:
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+
+
+def autocast(device: torch.device, precision: str):
+    """The autocast context of ``precision`` ("fp32": none, "bf16": bfloat16) on ``device``."""
+    check_precision(precision)
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
@@ -170,20 +173,6 @@ def _save_atomic(obj, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
     cache.write_atomic_bytes(path, buf.getvalue())
-
-
-def _write_metrics(path: Path, rows: list[dict]) -> None:
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=metrics_fields(rows), restval="")
-    writer.writeheader()
-    writer.writerows(rows)
-    cache.write_atomic_bytes(path, out.getvalue().encode())
-
-
-def metrics_fields(rows: list[dict]) -> list[str]:
-    """Every key of the metrics rows, in order of first appearance (rows written before a
-    column existed leave it empty)."""
-    return list(dict.fromkeys(k for r in rows for k in r))
 
 
 def _order(n: int, seed: int, epoch: int) -> list[int]:
@@ -254,8 +243,7 @@ def train(
     run-time choice like ``device``: a resumed run may change it, and each metrics row says
     which precision its epoch trained in.
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
     dev = resolve_device(device)
     rank, world = _distributed(dev)
@@ -386,10 +374,10 @@ def train(
                 "metrics": rows,
             }
             _save_atomic(ckpt, last)
-            _write_metrics(run / "metrics.csv", rows)
+            cache.write_atomic_csv(run / "metrics.csv", rows)
             if board is not None:
                 for k, v in row.items():
-                    if k not in ("epoch", "precision"):  # scalars only
+                    if k != "epoch" and isinstance(v, int | float):  # not text columns
                         board.add_scalar(k, v, epoch + 1)
     if rank == 0:
         _save_atomic({**header, "model": model.state_dict(), "metrics": rows}, run / "model.pt")
