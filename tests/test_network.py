@@ -389,6 +389,22 @@ def test_config_rejects_unknown_and_mistyped_fields(tmp_path: Path):
     assert train.epochs == TrainConfig().epochs
 
 
+def test_step_schedule_lowers_the_rate_after_each_milestone_epoch():
+    t = TrainConfig.from_dict({"lr": 1e-3, "lr_milestones": [2, 5], "lr_gamma": 0.5})
+    assert t.lr_milestones == (2, 5)
+    # Epochs are counted from 0 here: epochs 1-2 (0, 1) at lr, 3-5 at lr/2, 6 on at lr/4.
+    assert [t.lr_at(e) for e in range(7)] == [1e-3] * 2 + [5e-4] * 3 + [2.5e-4] * 2
+    assert all(TrainConfig().lr_at(e) == 1e-3 for e in range(100))
+    with pytest.raises(ValueError, match="increasing"):
+        TrainConfig(lr_milestones=(5, 5))
+    with pytest.raises(ValueError, match="increasing"):
+        TrainConfig(lr_milestones=(0,))
+    with pytest.raises(ValueError, match="lr_gamma"):
+        TrainConfig(lr_gamma=0.0)
+    with pytest.raises(TypeError, match="lr_milestones must be a list of integers"):
+        TrainConfig.from_dict({"lr_milestones": [1.5]})
+
+
 def test_select_descriptors_picks_blocks_in_order_and_names_missing_ones():
     x, names = tiny_descriptors(4)
     out = select_descriptors(x, names, ("shot", "gv"))

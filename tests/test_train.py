@@ -146,6 +146,29 @@ def test_resume_refuses_another_configuration(cache_dir, tmp_path):
         train.train(cache_dir, run, other, TRAIN, progress=False, resume=True)
 
 
+def test_a_schedule_for_untrained_epochs_may_be_added_on_resume_and_equals_one_from_scratch(
+    cache_dir, tmp_path
+):
+    decayed = dataclasses.replace(TRAIN, lr_milestones=(2,), lr_gamma=0.1)
+    whole = tmp_path / "whole"
+    rows = train.train(cache_dir, whole, NET, decayed, progress=False)
+    assert [r["lr"] for r in rows] == [1e-2, 1e-2, 1e-3]
+
+    # Two epochs at a constant rate, then resumed with the schedule: the same run.
+    later = tmp_path / "later"
+    train.train(cache_dir, later, NET, dataclasses.replace(TRAIN, epochs=2), progress=False)
+    resumed = train.train(cache_dir, later, NET, decayed, progress=False, resume=True)
+    a, b = _weights(whole), _weights(later)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert [r["train_loss"] for r in resumed] == [r["train_loss"] for r in rows]
+
+    # A schedule that would have changed an epoch already trained is refused.
+    early = dataclasses.replace(TRAIN, lr_milestones=(1,))
+    with pytest.raises(ValueError, match="different configuration"):
+        train.train(cache_dir, later, NET, early, progress=False, resume=True)
+
+
 def test_evaluate_and_match_end_to_end(cache_dir, tmp_path, dataset):
     run = tmp_path / "run"
     rows = train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=10), progress=False)
@@ -236,12 +259,16 @@ def test_standardized_run_fixes_its_statistics_once_and_old_checkpoints_still_lo
 
     old, raw = tmp_path / "old", dataclasses.replace(NET, input_norm="none")
     train.train(cache_dir, old, raw, dataclasses.replace(TRAIN, epochs=1), progress=False)
-    for name in ("model.pt", "last.pt"):  # as written before the field existed
+    for name in ("model.pt", "last.pt"):  # as written before the fields existed
         ckpt = torch.load(old / name, weights_only=False)
         del ckpt["network"]["input_norm"]
+        del ckpt["train"]["lr_milestones"], ckpt["train"]["lr_gamma"]
+        for row in ckpt["metrics"]:
+            del row["lr"]
         torch.save(ckpt, old / name)
     assert train.TrainedModel.load(old / "model.pt").network.input_norm == "none"
     resumed = train.train(
         cache_dir, old, raw, dataclasses.replace(TRAIN, epochs=2), progress=False, resume=True
     )
     assert len(resumed) == 2
+    assert [r["lr"] for r in resumed] == [TRAIN.lr] * 2  # the old row's rate, filled in

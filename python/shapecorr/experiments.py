@@ -516,10 +516,11 @@ def _training_length(results: Path) -> list[str]:
     if not path.is_file():
         return lines + ["Not run yet: `shapecorr experiment t4.1-full`.", ""]
     rows = _metrics_rows(path)
-    lines += ["| Epoch | Test accuracy (%) | Wall time (h) |", "|---|---|---|"]
+    lines += ["| Epoch | Learning rate | Test accuracy (%) | Wall time (h) |", "|---|---|---|---|"]
     total = 0.0
     for r in rows:
         total += float(r["seconds"])
         acc = 100 * float(r["test_accuracy"])
-        lines.append(f"| {r['epoch']} | {acc:.2f} | {total / 3600:.2f} |")
+        lr = f"{float(r['lr']):.0e}" if r.get("lr") else ""  # logs before the lr column
+        lines.append(f"| {r['epoch']} | {lr} | {acc:.2f} | {total / 3600:.2f} |")
     return lines + [""]

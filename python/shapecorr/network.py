@@ -245,22 +245,49 @@ class NetworkConfig:
 class TrainConfig:
     """How one experiment trains: Adam with learning rate ``lr`` (10⁻³, thesis §3.3) and
     ``weight_decay``, for ``epochs`` passes over the training shapes (thesis: 100), seeded by
-    ``seed``."""
+    ``seed``.
+
+    ``lr_milestones`` is a step schedule (none in the thesis): after each listed epoch (counted
+    from 1) the learning rate is multiplied by ``lr_gamma``, so with ``lr_milestones = [15]``
+    epochs 1–15 train at ``lr`` and epochs 16 on at ``lr · lr_gamma``. The rate is a function
+    of the epoch alone (:meth:`lr_at`), so resuming needs no scheduler state.
+    """
 
     lr: float = 1e-3
     epochs: int = 100
     seed: int = 0
     weight_decay: float = 0.0
+    lr_milestones: tuple[int, ...] = ()
+    lr_gamma: float = 0.1
 
-    _KINDS = {"lr": "float", "epochs": "int", "seed": "int", "weight_decay": "float"}
+    _KINDS = {
+        "lr": "float",
+        "epochs": "int",
+        "seed": "int",
+        "weight_decay": "float",
+        "lr_milestones": "int_tuple",
+        "lr_gamma": "float",
+    }
 
     def __post_init__(self):
+        object.__setattr__(self, "lr_milestones", tuple(self.lr_milestones))
         if not self.lr > 0:
             raise ValueError(f"TrainConfig: lr must be positive, got {self.lr}")
         if self.epochs < 1:
             raise ValueError(f"TrainConfig: epochs must be at least 1, got {self.epochs}")
         if self.weight_decay < 0:
             raise ValueError(f"TrainConfig: weight_decay must be ≥ 0, got {self.weight_decay}")
+        m = self.lr_milestones
+        if any(e < 1 for e in m) or any(b <= a for a, b in zip(m, m[1:], strict=False)):
+            raise ValueError(
+                f"TrainConfig: lr_milestones must be increasing epochs ≥ 1, got {list(m)}"
+            )
+        if not 0 < self.lr_gamma <= 1:
+            raise ValueError(f"TrainConfig: lr_gamma must be in (0, 1], got {self.lr_gamma}")
+
+    def lr_at(self, epoch: int) -> float:
+        """The learning rate of epoch ``epoch`` (counted from 0)."""
+        return self.lr * self.lr_gamma ** sum(epoch >= m for m in self.lr_milestones)
 
     @classmethod
     def from_dict(cls, data: dict) -> TrainConfig:

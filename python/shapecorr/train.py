@@ -282,17 +282,18 @@ def train(
     if resume and last.is_file():
         ckpt = torch.load(last, map_location="cpu", weights_only=False)
         _upgrade_header(ckpt)
-        same_training = {k: v for k, v in ckpt["train"].items() if k != "epochs"} == {
-            k: v for k, v in asdict(training).items() if k != "epochs"
-        }
-        if ckpt["network"] != asdict(network) or not same_training:
+        if ckpt["network"] != asdict(network) or not _can_continue(
+            TrainConfig(**ckpt["train"]), training, ckpt["epoch"] + 1
+        ):
             raise ValueError(
                 f"{last} was written by a different configuration; not resuming (only "
-                "epochs may change)"
+                "epochs, and the learning-rate schedule of epochs not yet trained, may change)"
             )
         model.load_state_dict(ckpt["model"])  # copied onto the model's device
         optimizer.load_state_dict(ckpt["optimizer"])
         rows = ckpt["metrics"]
+        for r in rows:  # rows from before the lr column: the rate they were trained at
+            r.setdefault("lr", TrainConfig(**ckpt["train"]).lr_at(r["epoch"] - 1))
         start_epoch = ckpt["epoch"] + 1
         log(f"resuming {run} after epoch {ckpt['epoch'] + 1}")
     elif resume:
@@ -321,6 +322,9 @@ def train(
         t0 = time.perf_counter()
         trained.train()
         torch.manual_seed(_epoch_seed(training.seed, epoch, rank))
+        lr = training.lr_at(epoch)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
         order = _rank_order(_order(len(train_set), training.seed, epoch), rank, world)
         total, correct, count = 0.0, 0, 0
         bar = tqdm(
@@ -361,6 +365,7 @@ def train(
             "test_accuracy": test_acc,
             "seconds": time.perf_counter() - t0,
             "precision": precision,
+            "lr": lr,
         }
         rows.append(row)
         if rank == 0:
@@ -395,9 +400,22 @@ def train(
 
 
 def _upgrade_header(ckpt: dict) -> None:
-    """Fill in, in place, network fields that checkpoints from before they existed lack, with
-    the value that those checkpoints were trained with."""
+    """Fill in, in place, network and training fields that checkpoints from before they
+    existed lack, with the value that those checkpoints were trained with."""
     ckpt["network"].setdefault("input_norm", "none")
+    ckpt["train"].setdefault("lr_milestones", ())
+    ckpt["train"].setdefault("lr_gamma", 0.1)
+
+
+def _can_continue(old: TrainConfig, new: TrainConfig, trained: int) -> bool:
+    """Whether a run trained for ``trained`` epochs under ``old`` may go on under ``new``:
+    everything but the epoch count and the schedule must agree, and the schedule may change
+    only where no epoch has been trained yet (so the run stays one that ``new`` would have
+    trained from scratch)."""
+    free = ("epochs", "lr_milestones", "lr_gamma")
+    fixed_old = {k: v for k, v in asdict(old).items() if k not in free}
+    fixed_new = {k: v for k, v in asdict(new).items() if k not in free}
+    return fixed_old == fixed_new and all(old.lr_at(e) == new.lr_at(e) for e in range(trained))
 
 
 def _tensorboard(path: Path):
