@@ -267,6 +267,10 @@ def test_standardized_run_fixes_its_statistics_once_and_old_checkpoints_still_lo
             del row["lr"]
         torch.save(ckpt, old / name)
     assert train.TrainedModel.load(old / "model.pt").network.input_norm == "none"
+    done = dataclasses.replace(TRAIN, epochs=1)  # nothing left to train: the log is rewritten
+    train.train(cache_dir, old, raw, done, progress=False, resume=True)
+    logged = (old / "metrics.csv").read_text().splitlines()
+    assert logged[0].endswith(",lr") and logged[1].endswith(f",{TRAIN.lr}")
     resumed = train.train(
         cache_dir, old, raw, dataclasses.replace(TRAIN, epochs=2), progress=False, resume=True
     )

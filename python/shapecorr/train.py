@@ -303,6 +303,8 @@ def train(
         run.mkdir(parents=True, exist_ok=True)
         if config_text is not None:
             cache.write_atomic_bytes(run / "config.toml", config_text.encode())
+        if rows:  # a resumed log, with the columns filled in that older runs lacked
+            cache.write_atomic_csv(run / "metrics.csv", rows)
     trained = model
     if world > 1:
         trained = torch.nn.parallel.DistributedDataParallel(
