@@ -119,3 +119,22 @@ def test_experiment_rows_and_report(cache_dir, dataset, tmp_path, monkeypatch):
     shutil.rmtree(tmp_path / "runs")
     with pytest.raises(FileNotFoundError):
         experiments.run(exp, "docs/results", execute=False)
+
+
+def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epochs(tmp_path):
+    full = tmp_path / "t4.1-full"
+    full.mkdir()
+    log = [{"epoch": e, "test_accuracy": a} for e, a in [(1, 0.30), (2, 0.40), (3, 0.45)]]
+    cache.write_atomic_csv(full / "metrics.csv", log)
+    no_md = experiments.select("t4.2-no-md")[0]
+
+    def result(epochs):
+        return experiments.Result(35.0, 80.0, 0.1, None, {"epochs_run": epochs})
+
+    note = experiments._complete_model_at_same_epochs(no_md, result(2), tmp_path)
+    assert "after the same 2 epochs the complete model had 40.00 %" in note
+    assert "-5.00 points" in note
+    # Not for a row trained as long as the complete model's log, nor for the complete model.
+    assert experiments._complete_model_at_same_epochs(no_md, result(3), tmp_path) == ""
+    complete = experiments.select("t4.1-full")[0]
+    assert experiments._complete_model_at_same_epochs(complete, result(2), tmp_path) == ""

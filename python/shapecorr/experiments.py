@@ -109,11 +109,13 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         73.61,
         config="full",
-        why="Trained for 12 of the 100 epochs on 2 CPU cores (no GPU was lent), with input "
-        "standardisation (on raw inputs the same model had 13.48 % after 14 epochs). Test "
-        "accuracy rose 35.4 → 52.3 % over epochs 1–12, by about a point an epoch at the end, "
-        "while training accuracy (under dropout) reached 84.5 %: the test subjects, unseen in "
-        "training, are where it falls short.",
+        why="Trained for 18 of the 100 epochs on 2 CPU cores (no GPU was lent), with input "
+        "standardisation (on raw inputs the same model had 13.48 % after 14 epochs) and a "
+        "tenfold learning-rate decay after epoch 15 (the thesis keeps 1e-3). Test accuracy "
+        "rose 35.4 → 52.3 % over epochs 1–12, levelled off at 53.4–54.1 % over 13–15, and "
+        "the decay added about a point (54.9, 55.2, 54.9 % after 16–18), while training "
+        "accuracy (under dropout) reached 91.0 %: the test subjects, unseen in training, are "
+        "where it falls short, and more epochs at this setting are unlikely to close the gap.",
     ),
     Experiment(
         "t4.1-full-zoomout",
@@ -428,6 +430,30 @@ def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
     return ", ".join(bits)
 
 
+ABLATION_TABLES = ("4.2", "4.3")
+
+
+def _complete_model_at_same_epochs(exp: Experiment, r: Result | None, results: Path) -> str:
+    """For an ablation trained for fewer epochs than the complete model's record: the
+    complete model's test accuracy after the same number of epochs (from its per-epoch log),
+    the fair comparison for a shortened run; '' where it does not apply."""
+    if r is None or exp.table not in ABLATION_TABLES or exp.same_as or "epochs_run" not in r.run:
+        return ""
+    n = int(r.run["epochs_run"])
+    path = results / "t4.1-full" / "metrics.csv"
+    if not path.is_file():
+        return ""
+    rows = _metrics_rows(path)
+    if n >= len(rows):
+        return ""
+    acc = 100 * float(rows[n - 1]["test_accuracy"])
+    return (
+        f"after the same {n} epochs the complete model had {acc:.2f} %, so this row is "
+        f"{r.accuracy - acc:+.2f} points from it: the comparison that holds while both are "
+        "shortened."
+    )
+
+
 def _fmt(x: float | None, digits: int = 2) -> str:
     return "–" if x is None else f"{x:.{digits}f}"
 
@@ -476,6 +502,9 @@ def report(
             )
             if exp.why and r is not None:
                 whys.append(f"- {exp.row}: {exp.why}")
+            same = _complete_model_at_same_epochs(exp, r, results)
+            if same:
+                whys.append(f"- {exp.row}: {same}")
             if r is not None:
                 curves[exp.row] = r.evaluation
         lines.append("")
