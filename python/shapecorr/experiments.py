@@ -136,8 +136,21 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         69.56,
         config="no_multiple_descriptors",
+        why="The geometry vector alone (150-d) learns at GCNN3's pace: 2.59 and 3.34 % after "
+        "epochs 1–2 (GCNN3: 0.63 and 2.05 %).",
     ),
-    Experiment("t4.2-no-concat", "4.2", "No concatenating layer", "train", 67.48, "no_concat"),
+    Experiment(
+        "t4.2-no-concat",
+        "4.2",
+        "No concatenating layer",
+        "train",
+        67.48,
+        config="no_concat",
+        why="Without the concatenation the classifier sees only the last GC layer's 128 "
+        "channels, and learning is as slow as GCNN3's: 1.09 and 2.95 % after epochs 1–2. The "
+        "direct path from the 795 inputs to the classifier carries the complete model's early "
+        "accuracy.",
+    ),
     Experiment(
         "t4.2-no-both",
         "4.2",
@@ -156,8 +169,27 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         config="full",
         same_as="t4.1-full",
     ),
-    Experiment("t4.3-gc2", "4.3", "2 combined GC layers", "train", 56.22, config="gc2"),
-    Experiment("t4.3-gc1", "4.3", "1 combined GC layer", "train", 40.09, config="gc1"),
+    Experiment(
+        "t4.3-gc2",
+        "4.3",
+        "2 combined GC layers",
+        "train",
+        56.22,
+        config="gc2",
+        why="Ahead of the complete model after 2 epochs, with 85.1 % within 0.05 √area (the "
+        "complete model: 81.3 % after 18). A smaller network learns faster early; whether it "
+        "also ends higher needs the full training.",
+    ),
+    Experiment(
+        "t4.3-gc1",
+        "4.3",
+        "1 combined GC layer",
+        "train",
+        40.09,
+        config="gc1",
+        why="As for 2 layers: ahead after 2 epochs (85.8 % within 0.05 √area); the thesis's "
+        "40.09 % is after 100.",
+    ),
     Experiment("t4.3-input-linear", "4.3", "Input linear layer", "train", 73.59, "input_linear"),
     Experiment(
         "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
