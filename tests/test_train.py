@@ -62,7 +62,8 @@ def test_bf16_training_learns_and_each_epoch_says_its_precision(cache_dir, tmp_p
     assert [r["precision"] for r in rows] == ["fp32"] * 2 + ["bf16"] * 23
     assert rows[-1]["test_accuracy"] > 50 / N_VERTICES, rows[-1]
     header, *lines = (run / "metrics.csv").read_text().splitlines()
-    assert header.endswith(",precision") and lines[-1].endswith(",bf16") and len(lines) == 25
+    assert header.endswith(",precision,lr") and len(lines) == 25
+    assert lines[-1].endswith(f",bf16,{TRAIN.lr}")
     with pytest.raises(ValueError, match="precision"):
         train.train(cache_dir, run, NET, TRAIN, progress=False, precision="fp16")
 
@@ -102,6 +103,7 @@ def test_every_epoch_reaches_tensorboard_without_the_text_columns(cache_dir, tmp
         "test_loss",
         "test_accuracy",
         "seconds",
+        "lr",
     }
     assert sorted({s for _, _, s in logged}) == [1, 2]
 

@@ -96,9 +96,10 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         60.27,
         config="gcnn3",
-        why="Trained for 6 of the 100 epochs on 2 CPU cores, inputs standardised as for the "
-        "full model; test accuracy was still rising 3–5 points an epoch and about equal to "
-        "training accuracy (14.1 %). At the same 6 epochs the full model had 48.89 %. On raw "
+        why="Trained for 8 of the 100 epochs on 2 CPU cores, inputs standardised as for the "
+        "full model; test accuracy was still rising 3–5 points an epoch (15.38, 18.16, 20.65 % "
+        "after epochs 6–8) and about equal to training accuracy (21.8 %). At the same 8 epochs "
+        "the full model had 50.93 %. On raw "
         "geometry vectors GCNN3 had 6.60 % after 6 epochs and 15.37 % after 12; with dropout "
         "0.5 before each GC layer, which Masci et al.'s network does not have, 0.44 % after 6.",
     ),
