@@ -131,10 +131,14 @@ def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epo
     def result(epochs):
         return experiments.Result(35.0, 80.0, 0.1, None, {"epochs_run": epochs})
 
-    note = experiments._complete_model_at_same_epochs(no_md, result(2), tmp_path)
+    complete_log = experiments._complete_model_log(tmp_path)
+    note = experiments._complete_model_at_same_epochs(no_md, result(2), complete_log)
     assert "after the same 2 epochs the complete model had 40.00 %" in note
     assert "-5.00 points" in note
     # Not for a row trained as long as the complete model's log, nor for the complete model.
-    assert experiments._complete_model_at_same_epochs(no_md, result(3), tmp_path) == ""
+    assert experiments._complete_model_at_same_epochs(no_md, result(3), complete_log) == ""
     complete = experiments.select("t4.1-full")[0]
-    assert experiments._complete_model_at_same_epochs(complete, result(2), tmp_path) == ""
+    assert experiments._complete_model_at_same_epochs(complete, result(2), complete_log) == ""
+    # Nor before the complete model is recorded.
+    assert experiments._complete_model_log(tmp_path / "none") is None
+    assert experiments._complete_model_at_same_epochs(no_md, result(2), None) == ""

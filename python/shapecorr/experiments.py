@@ -466,17 +466,24 @@ def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
 ABLATION_TABLES = ("4.2", "4.3")
 
 
-def _complete_model_at_same_epochs(exp: Experiment, r: Result | None, results: Path) -> str:
+def _complete_model_log(results: Path) -> list[dict] | None:
+    """The recorded complete model's per-epoch metrics (``t4.1-full/metrics.csv``), or None
+    when it has not been recorded."""
+    path = results / "t4.1-full" / "metrics.csv"
+    return _metrics_rows(path) if path.is_file() else None
+
+
+def _complete_model_at_same_epochs(
+    exp: Experiment, r: Result | None, complete_log: list[dict] | None
+) -> str:
     """For an ablation trained for fewer epochs than the complete model's record: the
-    complete model's test accuracy after the same number of epochs (from its per-epoch log),
-    the fair comparison for a shortened run; '' where it does not apply."""
+    complete model's test accuracy after the same number of epochs (from its per-epoch log,
+    :func:`_complete_model_log`), the fair comparison for a shortened run; '' where it does
+    not apply."""
     if r is None or exp.table not in ABLATION_TABLES or exp.same_as or "epochs_run" not in r.run:
         return ""
     n = int(r.run["epochs_run"])
-    path = results / "t4.1-full" / "metrics.csv"
-    if not path.is_file():
-        return ""
-    rows = _metrics_rows(path)
+    rows = complete_log or []
     if n >= len(rows):
         return ""
     acc = 100 * float(rows[n - 1]["test_accuracy"])
@@ -509,10 +516,11 @@ def report(
         "(Princeton protocol).",
         "",
     ]
+    complete_log = _complete_model_log(results)
     for table, title in TABLES.items():
         lines += [f"## {title}", ""]
         if table == "4.4":
-            lines += _training_length(results)
+            lines += _training_length(complete_log)
             continue
         lines += [
             "| Row | Thesis (%) | Ours (%) | Ours − thesis | ≤ 0.05 √area (%) | Mean error | Run |",
@@ -535,7 +543,7 @@ def report(
             )
             if exp.why and r is not None:
                 whys.append(f"- {exp.row}: {exp.why}")
-            same = _complete_model_at_same_epochs(exp, r, results)
+            same = _complete_model_at_same_epochs(exp, r, complete_log)
             if same:
                 whys.append(f"- {exp.row}: {same}")
             if r is not None:
@@ -561,9 +569,9 @@ def report(
     return text
 
 
-def _training_length(results: Path) -> list[str]:
-    """Table 4.4 from the full model's per-epoch log: accuracy and time against epochs."""
-    path = results / "t4.1-full" / "metrics.csv"
+def _training_length(rows: list[dict] | None) -> list[str]:
+    """Table 4.4 from the full model's per-epoch log (:func:`_complete_model_log`): accuracy
+    and time against epochs."""
     lines = [
         "The thesis varies its 'test epochs' × 'training epochs' (50 or 100 each) on a K80: "
         "50 × 50 69.50 % (6 h), 50 × 100 73.61 % (10 h; its text says 72.66 %), 100 × 50 "
@@ -575,9 +583,8 @@ def _training_length(results: Path) -> list[str]:
         "the training time so far, from its `metrics.csv`:",
         "",
     ]
-    if not path.is_file():
+    if rows is None:
         return lines + ["Not run yet: `shapecorr experiment t4.1-full`.", ""]
-    rows = _metrics_rows(path)
     lines += ["| Epoch | Learning rate | Test accuracy (%) | Wall time (h) |", "|---|---|---|---|"]
     total = 0.0
     for r in rows:

@@ -282,8 +282,9 @@ def train(
     if resume and last.is_file():
         ckpt = torch.load(last, map_location="cpu", weights_only=False)
         _upgrade_header(ckpt)
+        trained_with = TrainConfig(**ckpt["train"])
         if ckpt["network"] != asdict(network) or not _can_continue(
-            TrainConfig(**ckpt["train"]), training, ckpt["epoch"] + 1
+            trained_with, training, ckpt["epoch"] + 1
         ):
             raise ValueError(
                 f"{last} was written by a different configuration; not resuming (only "
@@ -293,7 +294,7 @@ def train(
         optimizer.load_state_dict(ckpt["optimizer"])
         rows = ckpt["metrics"]
         for r in rows:  # rows from before the lr column: the rate they were trained at
-            r.setdefault("lr", TrainConfig(**ckpt["train"]).lr_at(r["epoch"] - 1))
+            r.setdefault("lr", trained_with.lr_at(r["epoch"] - 1))
         start_epoch = ckpt["epoch"] + 1
         log(f"resuming {run} after epoch {ckpt['epoch'] + 1}")
     elif resume:
