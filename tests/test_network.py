@@ -468,3 +468,31 @@ def test_standardize_refuses_bad_inputs_and_other_configs():
         )
     with pytest.raises(ValueError, match="input_norm must be one of"):
         NetworkConfig(input_norm="whiten")
+
+
+def test_head_dropout_acts_on_the_classifier_input_in_training_only():
+    """``head_dropout`` drops parts of the concatenation before the classifier in train mode,
+    is the identity in eval mode, and adds no state: a model without it loads the weights."""
+    op = TorchPatchOperator.from_scipy(random_patch_matrix(30, 5, 16), 5, 16)
+    x = torch.randn(30, 6, generator=torch.Generator().manual_seed(1))
+    base = NetworkConfig(gc_widths=(4, 8), dropout=0.0, input_norm="none")
+    torch.manual_seed(0)
+    with_head = build_model(dataclasses.replace(base, head_dropout=0.5), 6, 5)
+    without = build_model(base, 6, 5)
+    without.load_state_dict(with_head.state_dict())
+    with_head.eval(), without.eval()
+    torch.testing.assert_close(with_head(x, op), without(x, op))
+    # In training, batch norm normalises the same batch either way; only the dropout differs.
+    with_head.train(), without.train()
+    torch.manual_seed(2)
+    dropped = with_head(x, op)
+    assert not torch.allclose(dropped, without(x, op))
+    # Dropping every input of the classifier leaves only its bias: p → 1 in the limit.
+    nearly_all = build_model(dataclasses.replace(base, head_dropout=0.999), 6, 5).train()
+    torch.manual_seed(3)
+    out = nearly_all(x, op)
+    rows_at_bias = torch.isclose(out, nearly_all.classifier.bias.expand_as(out)).all(1)
+    assert rows_at_bias.float().mean() > 0.9
+    with pytest.raises(ValueError, match="head_dropout"):
+        NetworkConfig(head_dropout=1.0)
+    assert NetworkConfig().head_dropout == 0.0  # the thesis's model has none

@@ -128,6 +128,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         refine=True,
         note="not in the thesis",
     ),
+    Experiment(
+        "t4.1-full-head-dropout",
+        "4.1",
+        "Full model + dropout before the classifier",
+        "train",
+        None,
+        config="full_head_dropout",
+        note="not in the thesis: our regularisation, 14 epochs",
+    ),
     # Table 4.2: techniques
     Experiment("t4.2-full", "4.2", "Complete model", "train", 73.61, "full", same_as="t4.1-full"),
     Experiment(

@@ -137,6 +137,10 @@ class NetworkConfig:
     gc_widths: output channels of each GC layer; its length is the number of GC layers
         (thesis: 3, ablations 1 and 2). (32, 64, 128) is our choice, following GCNN3.
     dropout: drop probability σ before each GC layer (0.5, thesis §2.2.3).
+    head_dropout: drop probability on the classifier's input (every part of the concatenation,
+        or the last GC output without it), or 0 for none (the thesis: none; its dropout
+        precedes the GC layers only). Ours, against the complete model's overfitting on FAUST
+        (91 % training against 55 % test accuracy after 18 epochs, ``docs/training.md``).
     concat: concatenate the input and every GC output before the classifier (thesis §3.2).
     input_linear: width of a linear layer (+ ReLU) between the input and the first GC layer, or
         None. The concatenation still takes the raw input.
@@ -163,6 +167,7 @@ class NetworkConfig:
     descriptors: tuple[str, ...] = ("gv", "hks", "shot")
     gc_widths: tuple[int, ...] = (32, 64, 128)
     dropout: float = 0.5
+    head_dropout: float = 0.0
     concat: bool = True
     input_linear: int | None = None
     adjusted_linear: int | None = None
@@ -179,6 +184,7 @@ class NetworkConfig:
         "descriptors": "str_tuple",
         "gc_widths": "int_tuple",
         "dropout": "float",
+        "head_dropout": "float",
         "concat": "bool",
         "input_linear": "opt_int",
         "adjusted_linear": "opt_int",
@@ -212,6 +218,8 @@ class NetworkConfig:
             fail(f"gc_widths must be one or more positive widths, got {self.gc_widths}")
         if not 0.0 <= self.dropout < 1.0:
             fail(f"dropout must be in [0, 1), got {self.dropout}")
+        if not 0.0 <= self.head_dropout < 1.0:
+            fail(f"head_dropout must be in [0, 1), got {self.head_dropout}")
         for name in ("input_linear", "adjusted_linear", "classifier_hidden"):
             value = getattr(self, name)
             if value is not None and value < 1:
@@ -430,6 +438,7 @@ class CorrespondenceNet(nn.Module):
             self.adjusted = nn.ModuleList(nn.Linear(w, c.adjusted_linear) for w in c.gc_widths)
             gc_dims = [c.adjusted_linear] * len(c.gc_widths)
         head_dims = ([in_dim] + gc_dims) if c.concat else gc_dims[-1:]
+        self.head_dropout = nn.Dropout(c.head_dropout) if c.head_dropout > 0 else None
         if c.classifier_hidden is not None:
             self.hidden = ConcatLinear(head_dims, c.classifier_hidden)
             self.classifier = nn.Linear(c.classifier_hidden, n_classes)
@@ -478,6 +487,8 @@ class CorrespondenceNet(nn.Module):
         if self.adjusted is not None:
             outputs = [torch.relu(lin(o)) for lin, o in zip(self.adjusted, outputs, strict=True)]
         parts = [x, *outputs] if self.config.concat else outputs[-1:]
+        if self.head_dropout is not None:
+            parts = [self.head_dropout(p) for p in parts]
         if self.hidden is None:
             return self.classifier(parts)
         return self.classifier(torch.relu(self.hidden(parts)))
