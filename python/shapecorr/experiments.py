@@ -135,7 +135,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         None,
         config="full_head_dropout",
-        note="not in the thesis: our regularisation, 14 epochs",
+        note="not in the thesis: our regularisation, 11 epochs",
     ),
     # Table 4.2: techniques
     Experiment("t4.2-full", "4.2", "Complete model", "train", 73.61, "full", same_as="t4.1-full"),
