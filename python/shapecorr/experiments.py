@@ -136,6 +136,13 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         None,
         config="full_head_dropout",
         note="not in the thesis: our regularisation, 11 epochs",
+        why="Dropout 0.5 on every part of the concatenation, trained from scratch for 11 "
+        "epochs (decay after 8) to test whether the complete model's train-test gap (91.0 "
+        "against 54.9 % after 18 epochs) is the classifier overfitting. It is not a remedy: "
+        "test accuracy trailed the complete model's at every epoch (30.77 against 35.40 % "
+        "after 1, 46.96 against 50.93 after 8) and stalled at 47.3-47.7 % at lr 1e-4, while "
+        "training accuracy under dropout was only 55.1 %; the regularisation costs more "
+        "fitting than it wins in generalisation (docs/training.md).",
     ),
     # Table 4.2: techniques
     Experiment("t4.2-full", "4.2", "Complete model", "train", 73.61, "full", same_as="t4.1-full"),
