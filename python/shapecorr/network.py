@@ -216,10 +216,9 @@ class NetworkConfig:
             fail(f"descriptors lists a block twice: {self.descriptors}")
         if not self.gc_widths or any(w < 1 for w in self.gc_widths):
             fail(f"gc_widths must be one or more positive widths, got {self.gc_widths}")
-        if not 0.0 <= self.dropout < 1.0:
-            fail(f"dropout must be in [0, 1), got {self.dropout}")
-        if not 0.0 <= self.head_dropout < 1.0:
-            fail(f"head_dropout must be in [0, 1), got {self.head_dropout}")
+        for name in ("dropout", "head_dropout"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                fail(f"{name} must be in [0, 1), got {getattr(self, name)}")
         for name in ("input_linear", "adjusted_linear", "classifier_hidden"):
             value = getattr(self, name)
             if value is not None and value < 1:
