@@ -4,9 +4,9 @@
         [--split train] [--families 4]
     python benches/blended_families.py --figure      # the test's bent synthetic figure
 
-For each source shape, maps into the cache's reference are built as
-:func:`shapecorr.blended.candidate_maps` builds them; then, for each of the ``--families``
-families with the most coverage, the family's blend is scored by everything the selection
+For each source shape, the families of candidate maps into the cache's reference come from
+:func:`shapecorr.blended.candidate_families`, as the baseline builds them; for each of the
+``--families`` with the most coverage, the family's blend is scored by everything the selection
 rule could use (coverage, blend confidence, the best Möbius vote, and three geodesic
 distortions of the blend, in √area units: among the samples, from the samples to every
 vertex, from the samples to the vertices within 0.3 √area of them) and printed beside what
@@ -20,7 +20,6 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 import shapecorr_rs as sc
 from shapecorr import baselines, blended, datasets, metrics
@@ -28,43 +27,15 @@ from shapecorr import baselines, blended, datasets, metrics
 
 def family_scores(source, target, distances, truth, config: blended.BlendedConfig):
     """One dict per family of candidate maps from ``source`` into ``target`` (FlatShapes),
-    most coverage first. distances: (V_T, V_T) target geodesics in its own units; truth:
-    (V_S,) true target vertex of each source vertex, −1 where unknown."""
-    pairs = blended._triplet_pairs(source, target, config)
-    z = source.z[source.samples[pairs[:, :3]]]
-    w = target.z[target.samples[pairs[:, 3:]]]
-    moebius = blended.mobius_from_triplets(z, w)
-    tree = cKDTree(blended._plane_points(target.z))
-    votes = blended.sample_votes(moebius, source, target, tree, config.vote_radius)
-    best = np.argsort(-votes, kind="stable")[: config.n_dense]
-    moebius, votes, pairs = moebius[best], votes[best], pairs[best]
-    images, confidence = blended.dense_maps(
-        moebius, source, target, tree, config.sigma, config.n_smooth
-    )
-    score = confidence @ source.vertex_area
-    family = blended._families(
-        images[:, source.samples],
-        score,
-        distances,
-        config.agree_radius * target.scale,
-        config.agree_fraction,
-    )
+    most coverage first (the order the baseline's selection starts from). distances:
+    (V_T, V_T) target geodesics in its own units; truth: (V_S,) true target vertex of each
+    source vertex, −1 where unknown."""
     d_src = source.sample_distances.astype(np.float64)  # (N, V_S), unit area
     d_ss = d_src[:, source.samples]
     d_ss = 0.5 * (d_ss + d_ss.T)
     known = truth >= 0
     out = []
-    for f in range(family.max() + 1):
-        members = np.nonzero(family == f)[0]
-        members = members[np.argsort(-score[members], kind="stable")][: config.n_blend]
-        maps = blended.CandidateMaps(
-            moebius[members],
-            images[members],
-            confidence[members],
-            score[members],
-            votes[members],
-            pairs[members],
-        )
+    for coverage, maps in blended.candidate_families(source, target, distances, config):
         b = blended.blend(maps, distances)
         bs = b[source.samples]
         d_sv = np.asarray(distances[bs][:, b], dtype=np.float64) / target.scale
@@ -72,13 +43,12 @@ def family_scores(source, target, distances, truth, config: blended.BlendedConfi
         err = np.asarray(distances[b[known], truth[known]], dtype=np.float64) / target.scale
         out.append(
             {
-                "family": f,
-                "maps": len(members),
-                "coverage": float(confidence[members].max(axis=0) @ source.vertex_area),
+                "maps": len(maps.images),
+                "coverage": coverage,
                 "blend_confidence": float(
                     blended._blended_confidence(maps, b) @ source.vertex_area
                 ),
-                "vote": float(votes[members].max()),
+                "vote": float(maps.votes.max()),
                 "distortion_samples": float(np.abs(d_ss - d_sv[:, source.samples]).mean()),
                 "distortion_vertices": float(gap.mean()),
                 "distortion_local": float(gap[d_src < 0.3].mean()),
@@ -86,14 +56,13 @@ def family_scores(source, target, distances, truth, config: blended.BlendedConfi
                 "mean_error": float(err.mean()),
             }
         )
-    out.sort(key=lambda r: -r["coverage"])
     return out
 
 
 def _print(name: str, rows, n: int) -> None:
-    for r in rows[:n]:
+    for rank, r in enumerate(rows[:n]):
         print(
-            f"{name} family {r['family']}: {r['maps']} maps, coverage {r['coverage']:.3f}, "
+            f"{name} family {rank} by coverage: {r['maps']} maps, coverage {r['coverage']:.3f}, "
             f"blend confidence {r['blend_confidence']:.3f}, vote {r['vote']:.3f}, distortion "
             f"samples {r['distortion_samples']:.4f} / vertices {r['distortion_vertices']:.4f}"
             f" / local {r['distortion_local']:.4f}  |  exact {r['exact']:.3f}, mean error "

@@ -92,7 +92,8 @@ def test_blended_map_of_a_shape_to_itself_is_the_identity(figure):
     "code change to blended.py or synthetic.py): on this figure bent alone, the family of "
     "maps turned round (mean error 0.46 √area) covers 0.700 of the area with confidence, the "
     "true family 0.650, so our selection rule picks the flip, the failure mode that 8 of the "
-    "20 FAUST test shapes show (docs/baselines.md). strict: CI reports it when it passes again",
+    "20 FAUST test shapes show; no vote or distortion score separates the two families either "
+    "(benches/blended_families.py, docs/baselines.md). strict: CI reports it when it passes again",
 )
 def test_blended_map_survives_a_near_isometric_deformation(figure):
     v, f, dist, sqrt_area = figure

@@ -19,16 +19,17 @@ to be labelled) and a target T (the reference):
 2. **Samples** (:func:`shape_samples`): local maxima of the average geodesic distance
    (AGD, the extremities: hands, feet, head), then farthest-point samples by geodesic
    distance from them, as in the paper.
-3. **Candidate conformal maps** (:func:`candidate_maps`): for triplets of source samples
-   and ordered triplets of target samples, the Möbius transformation taking the three
-   flattened source points to the three flattened target points; each source point then
-   goes to the nearest flattened target vertex. Möbius maps preserve orientation, so a
-   left–right mirrored correspondence is never one of them. Each candidate is scored first
-   on the samples by Möbius voting's criterion (Lipman & Funkhouser 2009): the fraction of
-   mapped source samples that are mutually nearest (by target geodesic distance) to a
-   target sample; the best are then mapped densely and scored by the paper's area
-   distortion, ∫ c(p) dA with c the per-vertex confidence below. These are grouped into
-   families of mutually consistent maps, and one family's best ``n_blend`` maps are kept.
+3. **Candidate conformal maps** (:func:`candidate_families`, :func:`candidate_maps`): for
+   triplets of source samples and ordered triplets of target samples, the Möbius
+   transformation taking the three flattened source points to the three flattened target
+   points; each source point then goes to the nearest flattened target vertex. Möbius maps
+   preserve orientation, so a left–right mirrored correspondence is never one of them. Each
+   candidate is scored first on the samples by Möbius voting's criterion (Lipman &
+   Funkhouser 2009): the fraction of mapped source samples that are mutually nearest (by
+   target geodesic distance) to a target sample; the best are then mapped densely and scored
+   by the paper's area distortion, ∫ c(p) dA with c the per-vertex confidence below. These
+   are grouped into families of mutually consistent maps, and one family's best ``n_blend``
+   maps are kept.
 4. **Blending** (:func:`blend`): each kept map m_i gets a per-vertex confidence c_i(p)
    from its local area distortion, and p goes to the point minimising the confidence-
    weighted sum of squared geodesic distances to all maps' images of p, searched among
@@ -509,19 +510,19 @@ def _families(images: np.ndarray, score: np.ndarray, distances, radius: float, a
     return family
 
 
-def candidate_maps(
+def candidate_families(
     source: FlatShape,
     target: FlatShape,
     target_distances: np.ndarray,
     config: BlendedConfig = BlendedConfig(),
-) -> CandidateMaps:
-    """The maps to blend from source to target: triplet pairs (:func:`_triplet_pairs`)
-    scored on the samples (:func:`sample_votes`); the best ``n_dense`` mapped densely and
-    scored by area-weighted confidence; those grouped into families of consistent maps
-    (:func:`_families`, by ``target_distances`` (V_T, V_T) in the target mesh's units); and
-    of the ``n_families`` families whose best ``n_blend`` maps together cover the most
-    source area with confidence (the area-weighted maximum of their confidences), the one
-    whose blend has the highest area-weighted confidence, its maps."""
+) -> list[tuple[float, CandidateMaps]]:
+    """Every family of consistent maps from source to target, most coverage first, as
+    (coverage, its best ``n_blend`` maps): triplet pairs (:func:`_triplet_pairs`) scored on
+    the samples (:func:`sample_votes`); the best ``n_dense`` mapped densely and scored by
+    area-weighted confidence; those grouped into families (:func:`_families`, by
+    ``target_distances`` (V_T, V_T) in the target mesh's units). A family's coverage is
+    the source area its maps together map with confidence (the area-weighted maximum of
+    their confidences), in [0, 1]."""
     pairs = _triplet_pairs(source, target, config)
     if not len(pairs):
         raise ValueError(
@@ -548,10 +549,6 @@ def candidate_maps(
     for f in range(family.max() + 1):
         members = np.nonzero(family == f)[0]
         members = members[np.argsort(-score[members], kind="stable")][: config.n_blend]
-        families.append((confidence[members].max(axis=0) @ source.vertex_area, members))
-    families.sort(key=lambda t: -t[0])
-    chosen, best = None, -1.0
-    for _, members in families[: config.n_families]:
         maps = CandidateMaps(
             moebius[members],
             images[members],
@@ -560,6 +557,24 @@ def candidate_maps(
             votes[members],
             pairs[members],
         )
+        families.append((float(confidence[members].max(axis=0) @ source.vertex_area), maps))
+    families.sort(key=lambda t: -t[0])
+    return families
+
+
+def candidate_maps(
+    source: FlatShape,
+    target: FlatShape,
+    target_distances: np.ndarray,
+    config: BlendedConfig = BlendedConfig(),
+) -> CandidateMaps:
+    """The maps to blend from source to target: of the ``n_families`` families of
+    :func:`candidate_families` with the most coverage, the one whose blend has the highest
+    area-weighted confidence, its maps."""
+    chosen, best = None, -1.0
+    for _, maps in candidate_families(source, target, target_distances, config)[
+        : config.n_families
+    ]:
         covered = _blended_confidence(maps, blend(maps, target_distances)) @ source.vertex_area
         if covered > best:
             chosen, best = maps, covered
