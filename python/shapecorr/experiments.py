@@ -204,8 +204,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         40.09,
         config="gc1",
-        why="As for 2 layers: ahead after 2 epochs (85.8 % within 0.05 √area); the thesis's "
-        "40.09 % is after 100.",
+        why="Trained 18 epochs with the complete model's schedule (lr ÷ 10 after 15), it "
+        "leads the complete model at every epoch and ends 6.6 points above it (61.50 against "
+        "54.89 %), with a lower test loss (1.58 against 2.13) at the same training accuracy "
+        "(91 %): trained on 80 FAUST shapes, the two further GC layers cost accuracy on the "
+        "unseen subjects. The thesis has the opposite order (3 > 2 > 1 layers), after 100 "
+        "epochs.",
     ),
     Experiment("t4.3-input-linear", "4.3", "Input linear layer", "train", 73.59, "input_linear"),
     Experiment(
