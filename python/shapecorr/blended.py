@@ -571,10 +571,9 @@ def candidate_maps(
     """The maps to blend from source to target: of the ``n_families`` families of
     :func:`candidate_families` with the most coverage, the one whose blend has the highest
     area-weighted confidence, its maps."""
+    families = candidate_families(source, target, target_distances, config)
     chosen, best = None, -1.0
-    for _, maps in candidate_families(source, target, target_distances, config)[
-        : config.n_families
-    ]:
+    for _, maps in families[: config.n_families]:
         covered = _blended_confidence(maps, blend(maps, target_distances)) @ source.vertex_area
         if covered > best:
             chosen, best = maps, covered
