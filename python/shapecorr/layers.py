@@ -16,11 +16,9 @@ max-pooling keeps the best rotation. Two exact evaluations are provided:
   does one complex (V, Nρ·in) @ (Nρ·in, out) product per frequency.
 
 ``"spectral"``, the default, was the faster at every FAUST layer size, forward + backward on 2
-shared CPU cores (``benches/train_step.py --layers``, with the spectral operator's earlier
-single-matrix form, which was as fast at 1 %; load average 3.6; spectral / patch_fft /
-the direct rolled-filter reference): 795→32 1.2 / 15.5 / 17.0 s, 32→64 1.0 / 1.4 / 2.4 s,
-64→128 2.1 / 3.6 / 7.0 s; on a quieter machine 0.45, 0.44 and 1.04 s for spectral, same
-order. ``"patch_fft"`` needs no operator beyond the patch operator (the spectral one holds
+idle CPU cores at a 1 % radius (``benches/train_step.py --layers``, 2026-12-15; spectral /
+patch_fft / the direct rolled-filter reference): 795→32 0.34 / 9.4 / 7.2 s, 32→64
+0.34 / 0.67 / 0.64 s, 64→128 0.85 / 1.50 / 2.41 s. ``"patch_fft"`` needs no operator beyond the patch operator (the spectral one holds
 74 MB on FAUST at a 1 % radius, 359 MB at 3 %, built in 0.25 and 1.3 s), so it is kept for
 memory-bound cases and as a cross-check.
 
