@@ -316,6 +316,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "FAUST_5k's own template correspondence, itself about 0.4 % of the bounding box off.",
     ),
     Experiment(
+        "remesh-full-r3",
+        "remesh",
+        "Full model, patch radius 3 %, tested on FAUST_5k",
+        "train",
+        None,
+        config="full",
+        test_dataset="faust_5k",
+        radius=0.03,
+        note="the model of t4.1-full-r3",
+    ),
+    Experiment(
         "remesh-forest",
         "remesh",
         "Random forest, tested on FAUST_5k",
