@@ -106,6 +106,17 @@ def test_sparse_matmul_gradcheck():
     np.testing.assert_allclose(op.patches(x).detach().numpy().reshape(-1, 4), m @ x.detach())
 
 
+def test_addmm_with_beta_zero_ignores_a_nan_output_on_the_cpu():
+    # The sparse products write into torch.empty (layers._addmm_target): that is exact only
+    # if β = 0 ignores the output's contents, garbage and NaN included, as torch documents.
+    m = random_patch_matrix(12, 2, 4, seed=4)
+    op = TorchPatchOperator.from_scipy(m, 2, 4)
+    x = torch.randn(12, 3)
+    out = torch.full((m.shape[0], 3), float("nan"))
+    torch.addmm(out, op.matrix, x, beta=0, out=out)
+    np.testing.assert_allclose(out.numpy(), m @ x.numpy(), rtol=1e-5, atol=1e-6)
+
+
 def test_sparse_matmul_backward_matches_torch_generic_autograd():
     m = random_patch_matrix(30, 5, 16, seed=3)
     op = TorchPatchOperator.from_scipy(m, 5, 16)

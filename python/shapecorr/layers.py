@@ -18,9 +18,10 @@ max-pooling keeps the best rotation. Two exact evaluations are provided:
 ``"spectral"``, the default, was the faster at every FAUST layer size, forward + backward on 2
 idle CPU cores at a 1 % radius (``benches/train_step.py --layers``, 2026-12-15; spectral /
 patch_fft / the direct rolled-filter reference): 795→32 0.34 / 9.4 / 7.2 s, 32→64
-0.34 / 0.67 / 0.64 s, 64→128 0.85 / 1.50 / 2.41 s. ``"patch_fft"`` needs no operator beyond the patch operator (the spectral one holds
-74 MB on FAUST at a 1 % radius, 359 MB at 3 %, built in 0.25 and 1.3 s), so it is kept for
-memory-bound cases and as a cross-check.
+0.34 / 0.67 / 0.64 s, 64→128 0.85 / 1.50 / 2.41 s. ``"patch_fft"`` needs no operator
+beyond the patch operator (the spectral one holds 71 MB on FAUST at a 1 % radius, 359 MB at
+3 %, built in 0.25–0.7 and 1.3 s), so it is kept for memory-bound cases and as a
+cross-check.
 
 The sparse products go through :func:`sparse_matmul`, whose backward uses a transpose
 precomputed once per shape rather than torch's generic sparse autograd, and which runs
@@ -62,12 +63,20 @@ ALGORITHMS = ("spectral", "patch_fft")
 # ---------------------------------------------------------------------------------------------
 
 
+def _addmm_target(*shape: int, like: torch.Tensor) -> torch.Tensor:
+    """The output of a β = 0 ``addmm``: uninitialised on the CPU, where β = 0 ignores its
+    contents (NaN included; tested), zeros elsewhere, where the fill costs microseconds and
+    the result does not depend on how the sparse backend (cuSPARSE) treats β = 0."""
+    if like.device.type == "cpu":
+        return torch.empty(*shape, dtype=like.dtype, device=like.device)
+    return torch.zeros(*shape, dtype=like.dtype, device=like.device)
+
+
 def _spmm(matrix: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """matrix (N, K) sparse CSR @ x (K, C) dense. ``addmm`` into an uninitialised tensor with
-    β = 0 (which ignores its contents, NaN included) skips the zero-fill and the copy that
-    ``torch.sparse.mm`` adds on the CPU: 10–30 % of the product at FAUST sizes."""
-    out = torch.empty(matrix.shape[0], x.shape[1], dtype=x.dtype, device=x.device)
-    return torch.addmm(out, matrix, x, beta=0)
+    β = 0 skips the zero-fill and the copy that ``torch.sparse.mm`` adds on the CPU: 10–30 %
+    of the product at FAUST sizes."""
+    return torch.addmm(_addmm_target(matrix.shape[0], x.shape[1], like=x), matrix, x, beta=0)
 
 
 class _SparseMatmul(torch.autograd.Function):
@@ -346,7 +355,7 @@ class SpectralPatchOperator:
 def _spectral_products(matrices, plan, y: torch.Tensor) -> torch.Tensor:
     """out[q] = Σ ± matrices[a] @ y[b] over the terms (a, b, ±) of ``plan[q]``.
     y: (Nθ, K, C) contiguous; returns (Nθ, rows, C)."""
-    out = torch.empty(len(plan), matrices[0].shape[0], y.shape[2], dtype=y.dtype, device=y.device)
+    out = _addmm_target(len(plan), matrices[0].shape[0], y.shape[2], like=y)
     for q, terms in enumerate(plan):
         for i, (a, b, sign) in enumerate(terms):
             # β = 0 on the first term ignores the uninitialised output (NaN included).
