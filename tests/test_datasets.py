@@ -25,6 +25,21 @@ def test_faust_has_the_standard_split_and_identity_labels():
 
 
 @needs
+def test_faust_random_is_the_seeded_draw_with_every_test_subject_seen_in_training():
+    drawn = sorted(int(i) for i in np.random.default_rng(0).choice(100, 20, replace=False))
+    assert list(datasets.FAUST_RANDOM_TEST) == drawn
+    ds = datasets.by_name("faust_random")
+    assert ds.name == "faust_random" and ds.reference == "tr_reg_000" and ds.n_classes == 6890
+    test = [s.name for s in ds.split("test")]
+    assert test == [f"tr_reg_{i:03d}" for i in drawn] and len(ds.split("train")) == 80
+    train_subjects = {int(s.name[-3:]) // 10 for s in ds.split("train")}
+    assert {int(n[-3:]) // 10 for n in test} <= train_subjects  # poses of seen subjects
+    assert "tr_reg_000" not in test  # the reference is a training shape, as in `faust`
+    standard = datasets.by_name("faust")
+    assert [s.name for s in standard.split("test")] == [f"tr_reg_{i:03d}" for i in range(80, 100)]
+
+
+@needs
 def test_faust_5k_reference_is_the_faust_registration_its_labels_index():
     ds = datasets.faust_5k(ROOT / "FAUST_5k")
     v, f = ds.reference_arrays()

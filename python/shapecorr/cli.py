@@ -8,10 +8,10 @@
     shapecorr baseline fmap|forest|blended [--cache CACHE] [--out DIR]
     shapecorr experiment ID|TABLE [--epochs N]; shapecorr report [--results docs/results]
 
-DATASET is ``synthetic`` (the default, generated, no download), ``faust``, ``faust_5k``,
-``tosca``, ``tosca_mixed``, ``tosca_horses``, ``scape`` (read from ``$SHAPECORR_DATA`` or
-``../shared/data``), or a folder of meshes. Every command defaults to the synthetic dataset
-and its cache ``cache/synthetic``.
+DATASET is ``synthetic`` (the default, generated, no download), ``faust``, ``faust_random``
+(the thesis's random 80/20 split), ``faust_5k``, ``tosca``, ``tosca_mixed``, ``tosca_horses``,
+``scape`` (read from ``$SHAPECORR_DATA`` or ``../shared/data``), or a folder of meshes. Every
+command defaults to the synthetic dataset and its cache ``cache/synthetic``.
 """
 
 from __future__ import annotations
@@ -299,8 +299,8 @@ def main(argv: list[str] | None = None) -> int:
         "dataset",
         nargs="?",
         default="synthetic",
-        help="synthetic (default), faust, faust_5k, tosca, tosca_mixed, tosca_horses, scape, "
-        "or a folder",
+        help="synthetic (default), faust, faust_random, faust_5k, tosca, tosca_mixed, "
+        "tosca_horses, scape, or a folder",
     )
     p.add_argument("--out", default=None, help="cache folder (default: cache/DATASET)")
     p.add_argument(

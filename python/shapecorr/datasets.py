@@ -5,7 +5,8 @@ where the correspondence is unknown, so correspondence is classification over th
 reference's vertices. Readers:
 
 - :func:`faust` — MPI-FAUST registrations (``training/registrations/tr_reg_XXX.ply``), one
-  triangulation, identity ground truth, the standard split 80 train / 20 test.
+  triangulation, identity ground truth, the standard split 80 train / 20 test (or, as
+  ``faust_random``, the thesis's random one).
 - :func:`faust_5k` — the remeshed FAUST of Ren et al. 2018 (``vtx_5k/*.off`` with
   ``corres/*.vts``); labels are FAUST-template vertices through ``sampleID.vts``, so a model
   trained on the registrations is evaluated on them directly.
@@ -110,8 +111,24 @@ def _read_indices(path: Path) -> np.ndarray:
     return np.loadtxt(path, dtype=np.int64, ndmin=1)
 
 
-def faust(root: str | os.PathLike | None = None, n_train: int = 80) -> Dataset:
-    """MPI-FAUST registrations: 100 shapes × 6890 vertices, vertex k ↔ vertex k."""
+# The thesis's FAUST protocol (§4.1: the shapes "are randomly separated into the training and
+# test sets, which have 80 shapes and 20 shapes"): 20 registrations drawn by
+# ``sorted(np.random.default_rng(0).choice(100, 20, replace=False))``. Unlike the standard
+# split (tr_reg_080-099, subjects 8 and 9, unseen in training), every test pose here belongs
+# to a subject with 5-9 other poses in training; subject 3 has none in the test set.
+FAUST_RANDOM_TEST = (1, 3, 6, 15, 22, 26, 42, 46, 52, 53, 55, 57, 59, 61, 68, 70, 73, 83, 92, 93)
+
+
+def faust(
+    root: str | os.PathLike | None = None,
+    n_train: int = 80,
+    test: tuple[int, ...] | None = None,
+) -> Dataset:
+    """MPI-FAUST registrations: 100 shapes × 6890 vertices, vertex k ↔ vertex k.
+
+    The split is the standard one (the first ``n_train`` train, the rest test) unless
+    ``test`` lists the registration numbers held out (e.g. :data:`FAUST_RANDOM_TEST`).
+    """
     base = _require(
         Path(root or data_root() / "MPI-FAUST") / "training" / "registrations",
         "MPI-FAUST registrations",
@@ -124,12 +141,18 @@ def faust(root: str | os.PathLike | None = None, n_train: int = 80) -> Dataset:
         Sample(
             name=p.stem,
             path=p,
-            split="train" if int(p.stem[-3:]) < n_train else "test",
+            split=_faust_split(int(p.stem[-3:]), n_train, test),
             _labels=lambda: np.arange(n),
         )
         for p in paths
     ]
     return Dataset("faust", reference="tr_reg_000", n_classes=n, samples=samples)
+
+
+def _faust_split(number: int, n_train: int, test: tuple[int, ...] | None) -> str:
+    if test is not None:
+        return "test" if number in test else "train"
+    return "train" if number < n_train else "test"
 
 
 def faust_5k(root: str | os.PathLike | None = None, n_train: int = 80) -> Dataset:
@@ -441,13 +464,15 @@ TOSCA_MIXED_TEST = ("cat2", "cat7", "dog6", "horse6")
 def by_name(name: str) -> Dataset:
     """A dataset by name, or a folder of meshes by path; ``KeyError`` for anything else.
 
-    ``synthetic``, ``faust``, ``faust_5k``, ``tosca`` (all shapes for training),
+    ``synthetic``, ``faust``, ``faust_random`` (the registrations under the thesis's random
+    80/20 split, :data:`FAUST_RANDOM_TEST`), ``faust_5k``, ``tosca`` (all shapes for training),
     ``tosca_mixed`` (the thesis's Table 4.5 split: 2 cats, 1 dog and 1 horse held out,
     :data:`TOSCA_MIXED_TEST`), ``tosca_horses`` (cats and dogs train, horses test), ``scape``.
     """
     readers = {
         "synthetic": synthetic,
         "faust": faust,
+        "faust_random": lambda: replace(faust(test=FAUST_RANDOM_TEST), name="faust_random"),
         "faust_5k": faust_5k,
         "tosca": tosca,
         "tosca_mixed": lambda: replace(tosca(test=TOSCA_MIXED_TEST), name="tosca_mixed"),
@@ -459,5 +484,6 @@ def by_name(name: str) -> Dataset:
     if Path(name).is_dir():
         return folder(name)
     raise KeyError(
-        f"unknown dataset {name!r}: use synthetic, faust, faust_5k, tosca, scape or a folder"
+        f"unknown dataset {name!r}: use synthetic, faust, faust_random, faust_5k, tosca, "
+        "tosca_mixed, tosca_horses, scape or a folder"
     )

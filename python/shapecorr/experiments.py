@@ -177,6 +177,16 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "per epoch with the present spectral operator (1490–1590 s with the earlier form for "
         "epochs 1–4), twice the 1 % model's time (docs/training.md).",
     ),
+    Experiment(
+        "t4.1-full-random",
+        "4.1",
+        "Full model, the thesis's random 80/20 split of FAUST (test subjects seen in training)",
+        "train",
+        73.61,
+        config="full",
+        dataset="faust_random",
+        note="the split the thesis describes; the rows above use the standard one",
+    ),
     # Table 4.2: techniques
     Experiment("t4.2-full", "4.2", "Complete model", "train", 73.61, "full", same_as="t4.1-full"),
     Experiment(
