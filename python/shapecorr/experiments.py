@@ -186,6 +186,13 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         config="full",
         dataset="faust_random",
         note="the split the thesis describes; the rows above use the standard one",
+        why="The thesis split its 100 humans (FAUST and TOSCA) at random, so its test poses "
+        "belong to subjects it trained on; the standard FAUST split holds out subjects 8 and "
+        "9. Ours draws 20 of the 100 FAUST registrations with seed 0 (no TOSCA humans are in "
+        "the shared data). Same config, seed and 18 of 100 epochs as the full-model row: "
+        "38.23, 46.83, 50.17 % after epochs 1-3, 61.47 % after 15, 63.25 % after 18, against "
+        "35.40, 41.99, 45.35, 53.40 and 54.89 % on the standard split. The protocol is worth "
+        "8.4 points after 18 epochs, and 10.4 remain (docs/training.md).",
     ),
     # Table 4.2: techniques
     Experiment("t4.2-full", "4.2", "Complete model", "train", 73.61, "full", same_as="t4.1-full"),
