@@ -137,22 +137,17 @@ def faust(
     if not paths:
         raise FileNotFoundError(f"no tr_reg_XXX.ply files in {base}")
     n = 6890
+    held_out = set(range(n_train, 1000)) if test is None else set(test)  # numbers: 3 digits
     samples = [
         Sample(
             name=p.stem,
             path=p,
-            split=_faust_split(int(p.stem[-3:]), n_train, test),
+            split="test" if int(p.stem[-3:]) in held_out else "train",
             _labels=lambda: np.arange(n),
         )
         for p in paths
     ]
     return Dataset("faust", reference="tr_reg_000", n_classes=n, samples=samples)
-
-
-def _faust_split(number: int, n_train: int, test: tuple[int, ...] | None) -> str:
-    if test is not None:
-        return "test" if number in test else "train"
-    return "train" if number < n_train else "test"
 
 
 def faust_5k(root: str | os.PathLike | None = None, n_train: int = 80) -> Dataset:
