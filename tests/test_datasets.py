@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import data_root, sphere
+from conftest import bumpy_ellipsoid, data_root, sphere
 from shapecorr import datasets
 
 ROOT = data_root()
@@ -127,3 +127,66 @@ def test_missing_folders_are_named():
         datasets.faust("/nowhere/MPI-FAUST")
     with pytest.raises(FileNotFoundError, match="dataset folder"):
         datasets.folder("/nowhere")
+
+
+def _mean_edge(v: np.ndarray, f: np.ndarray) -> float:
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
+
+
+def test_decimated_mesh_is_valid_near_the_target_and_repeatable():
+    import shapecorr_rs as sc
+
+    v, f = bumpy_ellipsoid(5)  # 10242 vertices
+    v2, f2 = datasets.decimated(v, f, 2000)
+    sc.Mesh(v2, f2)
+    assert 2000 <= len(v2) <= 2000 * 1.05
+    v3, f3 = datasets.decimated(v, f, 2000)
+    np.testing.assert_array_equal(v2, v3)
+    np.testing.assert_array_equal(f2, f3)
+    with pytest.raises(ValueError, match="cannot decimate a mesh of 10242 vertices to 20000"):
+        datasets.decimated(v, f, 20000)
+
+
+def test_resampled_labels_land_within_an_edge_of_the_true_point():
+    """Synthetic poses share one triangulation with identity labels, so the true image of a
+    decimated vertex is the reference vertex of the same index as its nearest original
+    vertex; its label must be a decimated-reference vertex about there."""
+    from scipy.spatial import cKDTree
+
+    ds = datasets.synthetic(n_shapes=3, n_vertices=3000)
+    small = datasets.resampled(ds, 800)
+    assert small.name == "synthetic_800" and small.reference == ds.reference
+    ref_v, ref_f = small.reference_arrays()
+    assert small.n_classes == len(ref_v) and 800 <= len(ref_v) <= 840
+    full_ref = ds.reference_arrays()[0]
+    edge = _mean_edge(ref_v, ref_f)
+    for full, s in zip(ds.samples, small.samples, strict=True):
+        v, _ = s.arrays()
+        labels = s.labels()
+        assert labels.shape == (len(v),) and labels.min() >= 0 and labels.max() < small.n_classes
+        nearest = cKDTree(full.arrays()[0]).query(v)[1]
+        miss = np.linalg.norm(ref_v[labels] - full_ref[nearest], axis=1)
+        assert miss.mean() < 0.3 * edge and miss.max() < 1.5 * edge  # measured: 0.15-0.21, < 1
+    own = small.samples[0].labels()  # the decimated reference, labelled by itself
+    assert small.samples[0].name == ds.reference
+    assert np.mean(own == np.arange(small.n_classes)) > 0.9
+
+
+@needs
+def test_tosca_7k_has_the_thesis_point_count_and_the_same_splits():
+    import shapecorr_rs as sc
+
+    mixed = datasets.by_name("tosca_mixed_7k")
+    assert mixed.name == "tosca_mixed_7k" and mixed.reference == "dog0"
+    assert 6890 <= mixed.n_classes <= 6890 * 1.01
+    assert [s.name for s in mixed.split("test")] == list(datasets.TOSCA_MIXED_TEST)
+    by_name = {s.name: s for s in mixed.samples}
+    for name in ("cat2", "horse5"):  # horse5 is re-wound before it is decimated
+        v, f = by_name[name].arrays()
+        sc.Mesh(v, f)
+        labels = by_name[name].labels()
+        assert 6890 <= len(v) <= 6890 * 1.01 and labels.max() < mixed.n_classes
+        assert len(np.unique(labels)) > 0.4 * len(v)  # a spread-out map, not a collapse
+    horses = datasets.by_name("tosca_horses_7k")
+    assert {s.name[:5] for s in horses.split("test")} == {"horse"}

@@ -12,6 +12,8 @@ reference's vertices. Readers:
   trained on the registrations is evaluated on them directly.
 - :func:`tosca` — TOSCA cats, dogs, horses (``meshes/*.off``): identity within a class; across
   classes through the template maps of ``cross_class`` onto the reference ``dog0``.
+- :func:`resampled` — any of them with every mesh decimated to about 6890 vertices, as the
+  thesis resampled TOSCA (``tosca_mixed_7k``).
 - :func:`scape` — SCAPE, either the original ``meshNNN.ply|off`` (one triangulation, identity
   ground truth) or the remeshed SCAPE_r of Ren et al. 2018 (``shapes/*.off`` with
   ``corres/*.vts``), told apart by layout; split first 51 train / last 20 test.
@@ -273,6 +275,92 @@ def tosca(
     return Dataset("tosca", reference=_TOSCA_HUB, n_classes=n_classes, samples=samples)
 
 
+# The thesis's TOSCA protocol (§4.1.2): "Each shape has 6890 points, which are assigned to 6890
+# labels", FAUST's vertex count, where TOSCA's meshes have 19248-27894 vertices.
+RESAMPLED_VERTICES = 6890
+# fast-simplification's aggression, 0 (slow, careful) to 10 (fast, rough): at 4 and below it
+# stops short of the target, at 7 (its default) 10 of TOSCA's 28 shapes gain duplicate faces.
+_DECIMATION_AGGRESSIONS = (5, 6, 7, 4)
+_DECIMATION_SLACK = 0.05  # a result more than this fraction above the target is retried
+
+
+def decimated(
+    vertices: np.ndarray, faces: np.ndarray, n_vertices: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh cut to about ``n_vertices`` vertices by quadric error decimation
+    (fast-simplification), validated; (vertices (V', 3) float64, faces (F', 3) int64).
+
+    The face target keeps the mesh's faces-per-vertex ratio, so a mesh lands within a few
+    vertices of ``n_vertices`` (6891-6896 on TOSCA). Aggressions are tried in the order of
+    ``_DECIMATION_AGGRESSIONS`` until one gives a valid mesh near the target; a ``ValueError``
+    names the last problem when none does.
+    """
+    import fast_simplification
+
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    if not 3 < n_vertices < len(v):
+        raise ValueError(f"cannot decimate a mesh of {len(v)} vertices to {n_vertices}")
+    target_faces = round(n_vertices * len(f) / len(v))
+    problem = ""
+    for agg in _DECIMATION_AGGRESSIONS:
+        v2, f2 = fast_simplification.simplify(v, f, target_count=target_faces, agg=agg)
+        v2, f2 = np.asarray(v2, dtype=np.float64), np.asarray(f2, dtype=np.int64)
+        if len(v2) > n_vertices * (1 + _DECIMATION_SLACK):
+            problem = f"aggression {agg} stopped at {len(v2)} vertices"
+            continue
+        try:
+            sc.Mesh(v2, f2)
+            return v2, f2
+        except sc.MeshError as e:
+            problem = f"aggression {agg}: {e}"
+    raise ValueError(f"decimation to {n_vertices} vertices gave an invalid mesh: {problem}")
+
+
+def resampled(
+    ds: Dataset, n_vertices: int = RESAMPLED_VERTICES, name: str | None = None
+) -> Dataset:
+    """``ds`` with every mesh, the reference's too, decimated to about ``n_vertices``
+    (:func:`decimated`) and its labels carried over, so there are about ``n_vertices`` classes.
+
+    A vertex of a decimated shape takes the label of the nearest vertex of its original mesh
+    (Euclidean), and that label, a vertex of the original reference, becomes the nearest vertex
+    of the decimated reference. The ground truth is so quantised to the decimated reference,
+    as FAUST_5k's is to the FAUST template; each step moves a point by about an edge length of
+    the mesh it lands on. Meshes are decimated when first loaded and kept in memory.
+    """
+    from scipy.spatial import cKDTree
+
+    @functools.cache
+    def reference() -> tuple[np.ndarray, np.ndarray]:
+        return decimated(*ds.reference_arrays(), n_vertices)
+
+    @functools.cache
+    def reference_map() -> np.ndarray:
+        """(V_reference,) original reference vertex → nearest decimated reference vertex."""
+        return cKDTree(reference()[0]).query(ds.reference_arrays()[0])[1].astype(np.int64)
+
+    def resample(s: Sample) -> Sample:
+        @functools.cache
+        def arrays() -> tuple[np.ndarray, np.ndarray]:
+            return reference() if s.name == ds.reference else decimated(*s.arrays(), n_vertices)
+
+        def labels() -> np.ndarray:
+            nearest = cKDTree(s.arrays()[0]).query(arrays()[0])[1]
+            original = s.labels()[nearest]
+            return np.where(original >= 0, reference_map()[np.maximum(original, 0)], -1)
+
+        return Sample(s.name, s.path, s.split, labels, arrays)
+
+    return Dataset(
+        name or f"{ds.name}_{n_vertices}",
+        reference=ds.reference,
+        n_classes=len(reference()[0]),
+        samples=[resample(s) for s in ds.samples],
+        _reference_arrays=reference,
+    )
+
+
 SCAPE_TRAIN = 51
 _SCAPE_FULL = 71  # shapes in the standard split (51 train + 20 test)
 _SCAPE_MESH = re.compile(r"mesh(\d+)")
@@ -462,7 +550,9 @@ def by_name(name: str) -> Dataset:
     ``synthetic``, ``faust``, ``faust_random`` (the registrations under the thesis's random
     80/20 split, :data:`FAUST_RANDOM_TEST`), ``faust_5k``, ``tosca`` (all shapes for training),
     ``tosca_mixed`` (the thesis's Table 4.5 split: 2 cats, 1 dog and 1 horse held out,
-    :data:`TOSCA_MIXED_TEST`), ``tosca_horses`` (cats and dogs train, horses test), ``scape``.
+    :data:`TOSCA_MIXED_TEST`), ``tosca_horses`` (cats and dogs train, horses test); each of
+    the three also as ``…_7k`` (``tosca_mixed_7k``), every shape decimated to about 6890
+    vertices as in the thesis (:func:`resampled`); ``scape``.
     """
     readers = {
         "synthetic": synthetic,
@@ -472,6 +562,9 @@ def by_name(name: str) -> Dataset:
         "tosca": tosca,
         "tosca_mixed": lambda: replace(tosca(test=TOSCA_MIXED_TEST), name="tosca_mixed"),
         "tosca_horses": lambda: replace(tosca(test=("horse",)), name="tosca_horses"),
+        "tosca_7k": lambda: resampled(tosca(), name="tosca_7k"),
+        "tosca_mixed_7k": lambda: resampled(tosca(test=TOSCA_MIXED_TEST), name="tosca_mixed_7k"),
+        "tosca_horses_7k": lambda: resampled(tosca(test=("horse",)), name="tosca_horses_7k"),
         "scape": scape,
     }
     if name in readers:
@@ -480,5 +573,5 @@ def by_name(name: str) -> Dataset:
         return folder(name)
     raise KeyError(
         f"unknown dataset {name!r}: use synthetic, faust, faust_random, faust_5k, tosca, "
-        "tosca_mixed, tosca_horses, scape or a folder"
+        "tosca_mixed, tosca_horses, tosca_7k, tosca_mixed_7k, tosca_horses_7k, scape or a folder"
     )

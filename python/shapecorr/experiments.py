@@ -304,9 +304,11 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         why="Above the thesis, as on FAUST; one fixed split (2 cats, 1 dog, 1 horse), where the "
         "thesis averaged 5 test sets × 3 repeats.",
     ),
-    Experiment("t4.5-gcnn3", "4.5", "GCNN3", "train", 45.23, config="gcnn3", dataset="tosca_mixed"),
     Experiment(
-        "t4.5-full", "4.5", "Our method", "train", 60.82, config="tosca", dataset="tosca_mixed"
+        "t4.5-gcnn3", "4.5", "GCNN3", "train", 45.23, config="tosca_gcnn3", dataset="tosca_mixed_7k"
+    ),
+    Experiment(
+        "t4.5-full", "4.5", "Our method", "train", 60.82, config="tosca", dataset="tosca_mixed_7k"
     ),
     Experiment(
         "t4.5-horses",
@@ -315,7 +317,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         None,
         config="tosca",
-        dataset="tosca_horses",
+        dataset="tosca_horses_7k",
         note="the thesis describes this task but gives no number",
     ),
     # Robustness: trained on the registrations, scored on FAUST_5k
