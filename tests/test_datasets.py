@@ -134,43 +134,63 @@ def _mean_edge(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
 
 
-def test_decimated_mesh_is_valid_near_the_target_and_repeatable():
+def test_decimation_is_valid_near_the_target_repeatable_and_replays_on_a_pose():
     import shapecorr_rs as sc
 
     v, f = bumpy_ellipsoid(5)  # 10242 vertices
-    v2, f2 = datasets.decimated(v, f, 2000)
+    d = datasets.decimation(v, f, 2000)
+    v2, f2 = d.apply(v, f)
     sc.Mesh(v2, f2)
     assert 2000 <= len(v2) <= 2000 * 1.05
-    v3, f3 = datasets.decimated(v, f, 2000)
-    np.testing.assert_array_equal(v2, v3)
-    np.testing.assert_array_equal(f2, f3)
+    np.testing.assert_array_equal(d.mapping[d.representative], np.arange(len(v2)))
+    np.testing.assert_array_equal(d.collapses, datasets.decimation(v, f, 2000).collapses)
+    posed = v * np.array([1.0, 1.0, 1.5]) + 0.1 * np.sin(3 * v[:, [1, 2, 0]])
+    pv, pf = d.apply(posed, f)  # another pose of the same triangulation
+    np.testing.assert_array_equal(pf, f2)
+    assert not np.allclose(pv, v2)
     with pytest.raises(ValueError, match="cannot decimate a mesh of 10242 vertices to 20000"):
-        datasets.decimated(v, f, 20000)
+        datasets.decimation(v, f, 20000)
+    with pytest.raises(ValueError, match="does not share the triangulation"):
+        d.apply(*bumpy_ellipsoid(4))
 
 
-def test_resampled_labels_land_within_an_edge_of_the_true_point():
-    """Synthetic poses share one triangulation with identity labels, so the true image of a
-    decimated vertex is the reference vertex of the same index as its nearest original
-    vertex; its label must be a decimated-reference vertex about there."""
-    from scipy.spatial import cKDTree
+def _bumpy_dataset() -> datasets.Dataset:
+    """Reference ``fine`` (10242 vertices), ``posed`` (the same triangulation, deformed) and
+    ``coarse``: the same surface with 2562 vertices, which are fine's first 2562."""
+    fine, fine_f = bumpy_ellipsoid(5)
+    coarse, coarse_f = bumpy_ellipsoid(4)
+    posed = fine * np.array([1.0, 1.0, 1.5])
 
-    ds = datasets.synthetic(n_shapes=3, n_vertices=3000)
-    small = datasets.resampled(ds, 800)
-    assert small.name == "synthetic_800" and small.reference == ds.reference
+    def sample(name, v, f, split):
+        return datasets.Sample(name, None, split, lambda: np.arange(len(v)), lambda: (v, f))
+
+    return datasets.Dataset(
+        "bumpy",
+        reference="fine",
+        n_classes=len(fine),
+        samples=[
+            sample("fine", fine, fine_f, "train"),
+            sample("posed", posed, fine_f, "train"),
+            sample("coarse", coarse, coarse_f, "test"),
+        ],
+    )
+
+
+def test_resampled_poses_share_a_triangulation_and_other_meshes_land_near_the_truth():
+    small = datasets.resampled(_bumpy_dataset(), 1500)
+    assert small.name == "bumpy_1500" and small.reference == "fine"
     ref_v, ref_f = small.reference_arrays()
-    assert small.n_classes == len(ref_v) and 800 <= len(ref_v) <= 840
-    full_ref = ds.reference_arrays()[0]
-    edge = _mean_edge(ref_v, ref_f)
-    for full, s in zip(ds.samples, small.samples, strict=True):
-        v, _ = s.arrays()
-        labels = s.labels()
-        assert labels.shape == (len(v),) and labels.min() >= 0 and labels.max() < small.n_classes
-        nearest = cKDTree(full.arrays()[0]).query(v)[1]
-        miss = np.linalg.norm(ref_v[labels] - full_ref[nearest], axis=1)
-        assert miss.mean() < 0.3 * edge and miss.max() < 1.5 * edge  # measured: 0.15-0.21, < 1
-    own = small.samples[0].labels()  # the decimated reference, labelled by itself
-    assert small.samples[0].name == ds.reference
-    assert np.mean(own == np.arange(small.n_classes)) > 0.9
+    assert small.n_classes == len(ref_v) and 1500 <= len(ref_v) <= 1575
+    fine, posed, coarse = small.samples
+    np.testing.assert_array_equal(fine.arrays()[1], posed.arrays()[1])
+    for s in (fine, posed):  # the reference's triangulation: labelled by identity
+        np.testing.assert_array_equal(s.labels(), np.arange(small.n_classes))
+    v, f = coarse.arrays()  # another triangulation of the reference's surface
+    assert f.shape != ref_f.shape or not np.array_equal(f, ref_f)
+    labels = coarse.labels()
+    assert labels.shape == (len(v),) and labels.min() >= 0 and labels.max() < small.n_classes
+    miss = np.linalg.norm(ref_v[labels] - v, axis=1) / _mean_edge(ref_v, ref_f)
+    assert np.mean(miss) < 0.5 and np.max(miss) < 1.5
 
 
 @needs
@@ -188,5 +208,7 @@ def test_tosca_7k_has_the_thesis_point_count_and_the_same_splits():
         labels = by_name[name].labels()
         assert 6890 <= len(v) <= 6890 * 1.01 and labels.max() < mixed.n_classes
         assert len(np.unique(labels)) > 0.4 * len(v)  # a spread-out map, not a collapse
-    horses = datasets.by_name("tosca_horses_7k")
-    assert {s.name[:5] for s in horses.split("test")} == {"horse"}
+    # one class, one triangulation and one labelling; dogs are the reference's class
+    np.testing.assert_array_equal(by_name["cat2"].arrays()[1], by_name["cat0"].arrays()[1])
+    np.testing.assert_array_equal(by_name["cat2"].labels(), by_name["cat0"].labels())
+    np.testing.assert_array_equal(by_name["dog6"].labels(), np.arange(mixed.n_classes))

@@ -284,11 +284,44 @@ _DECIMATION_AGGRESSIONS = (5, 6, 7, 4)
 _DECIMATION_SLACK = 0.05  # a result more than this fraction above the target is retried
 
 
-def decimated(
-    vertices: np.ndarray, faces: np.ndarray, n_vertices: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """The mesh cut to about ``n_vertices`` vertices by quadric error decimation
-    (fast-simplification), validated; (vertices (V', 3) float64, faces (F', 3) int64).
+@dataclass(frozen=True)
+class Decimation:
+    """A decimation of one triangulation, replayable on every mesh that shares it.
+
+    collapses: (C, 2) int, fast-simplification's edge collapses (vertex ``c[1]`` into ``c[0]``).
+    mapping: (V,) int64, original vertex → the decimated vertex it was collapsed into.
+    representative: (V',) int64, for each decimated vertex the original vertex collapsed into
+    it that lies nearest to it on the mesh the decimation was made on.
+    triangulation: :func:`_triangulation_key` of the faces it was made on.
+    """
+
+    collapses: np.ndarray
+    mapping: np.ndarray
+    representative: np.ndarray
+    triangulation: bytes = field(repr=False)
+
+    def apply(self, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The same collapses on another pose of the triangulation, validated;
+        (vertices (V', 3) float64, faces (F', 3) int64)."""
+        import fast_simplification
+
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        if len(vertices) != len(self.mapping) or _triangulation_key(faces) != self.triangulation:
+            # checked here: replaying foreign collapses aborts the process in C++
+            raise ValueError(
+                "the mesh does not share the triangulation this decimation was made on"
+            )
+        v, f, _ = fast_simplification.replay_simplification(
+            np.ascontiguousarray(vertices, dtype=np.float64), faces, self.collapses
+        )
+        v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+        sc.Mesh(v, f)  # MeshError if this pose makes a face degenerate
+        return v, f
+
+
+def decimation(vertices: np.ndarray, faces: np.ndarray, n_vertices: int) -> Decimation:
+    """A quadric-error decimation (fast-simplification) of the mesh to about ``n_vertices``
+    vertices whose result is a valid mesh.
 
     The face target keeps the mesh's faces-per-vertex ratio, so a mesh lands within a few
     vertices of ``n_vertices`` (6891-6896 on TOSCA). Aggressions are tried in the order of
@@ -304,60 +337,108 @@ def decimated(
     target_faces = round(n_vertices * len(f) / len(v))
     problem = ""
     for agg in _DECIMATION_AGGRESSIONS:
-        v2, f2 = fast_simplification.simplify(v, f, target_count=target_faces, agg=agg)
-        v2, f2 = np.asarray(v2, dtype=np.float64), np.asarray(f2, dtype=np.int64)
-        if len(v2) > n_vertices * (1 + _DECIMATION_SLACK):
-            problem = f"aggression {agg} stopped at {len(v2)} vertices"
+        *_, collapses = fast_simplification.simplify(
+            v, f, target_count=target_faces, agg=agg, return_collapses=True
+        )
+        dec_v, dec_f, mapping = fast_simplification.replay_simplification(v, f, collapses)
+        if len(dec_v) > n_vertices * (1 + _DECIMATION_SLACK):
+            problem = f"aggression {agg} stopped at {len(dec_v)} vertices"
             continue
         try:
-            sc.Mesh(v2, f2)
-            return v2, f2
+            sc.Mesh(np.asarray(dec_v, dtype=np.float64), np.asarray(dec_f, dtype=np.int64))
         except sc.MeshError as e:
             problem = f"aggression {agg}: {e}"
+            continue
+        mapping = np.asarray(mapping, dtype=np.int64)  # −1 for a vertex in no face
+        gap = np.linalg.norm(v - dec_v[mapping], axis=1)
+        order = np.lexsort((gap, mapping))  # by decimated vertex, nearest original first
+        order = order[mapping[order] >= 0]
+        first = np.r_[True, mapping[order][1:] != mapping[order][:-1]]
+        representative = np.empty(len(dec_v), dtype=np.int64)
+        representative[mapping[order][first]] = order[first]
+        return Decimation(np.asarray(collapses), mapping, representative, _triangulation_key(f))
     raise ValueError(f"decimation to {n_vertices} vertices gave an invalid mesh: {problem}")
+
+
+def _triangulation_key(faces: np.ndarray) -> bytes:
+    """The same for two meshes with one triangulation, whatever their face order or winding."""
+    return np.unique(np.sort(faces, axis=1), axis=0).tobytes()
 
 
 def resampled(
     ds: Dataset, n_vertices: int = RESAMPLED_VERTICES, name: str | None = None
 ) -> Dataset:
-    """``ds`` with every mesh, the reference's too, decimated to about ``n_vertices``
-    (:func:`decimated`) and its labels carried over, so there are about ``n_vertices`` classes.
+    """``ds`` with every mesh decimated to about ``n_vertices`` vertices and its labels
+    carried over, so the reference, decimated too, has about ``n_vertices`` classes.
 
-    A vertex of a decimated shape takes the label of the nearest vertex of its original mesh
-    (Euclidean), and that label, a vertex of the original reference, becomes the nearest vertex
-    of the decimated reference. The ground truth is so quantised to the decimated reference,
-    as FAUST_5k's is to the FAUST template; each step moves a point by about an edge length of
-    the mesh it lands on. Meshes are decimated when first loaded and kept in memory.
+    Poses that share a triangulation (a TOSCA class, all of FAUST) share one decimation: it is
+    made on the first of them in the dataset's order (:func:`decimation`) and replayed on the
+    others, so they keep one triangulation and vertex order, as the thesis has it ("in the same
+    class, the models have the same triangulation"). A decimated vertex takes the label of its
+    representative original vertex, and that label, a vertex of the original reference, becomes
+    the decimated reference vertex it represents, else the nearest one (Euclidean); the
+    reference's triangulation so labels itself by identity, and the ground truth of the others
+    is quantised to the decimated reference, as FAUST_5k's is to the FAUST template. Meshes
+    are decimated when first loaded and kept in memory.
     """
-    from scipy.spatial import cKDTree
+    samples = {s.name: s for s in ds.samples}
+    by_key: dict[tuple[int, bytes], Decimation] = {}
+
+    def decimation_of(v: np.ndarray, f: np.ndarray) -> Decimation:
+        key = (len(v), _triangulation_key(f))
+        if key not in by_key:
+            by_key[key] = decimation(v, f, n_vertices)
+        return by_key[key]
 
     @functools.cache
-    def reference() -> tuple[np.ndarray, np.ndarray]:
-        return decimated(*ds.reference_arrays(), n_vertices)
+    def original(name: str) -> tuple[np.ndarray, np.ndarray]:
+        return samples[name].arrays()
 
     @functools.cache
-    def reference_map() -> np.ndarray:
-        """(V_reference,) original reference vertex → nearest decimated reference vertex."""
-        return cKDTree(reference()[0]).query(ds.reference_arrays()[0])[1].astype(np.int64)
+    def first_poses() -> None:
+        """Make each triangulation's decimation on its first pose, in the dataset's order."""
+        for s in ds.samples:
+            decimation_of(*original(s.name))
+
+    @functools.cache
+    def reference() -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+        """The decimated reference, and (V_reference,) int64 original reference vertex → the
+        decimated vertex it represents, else the nearest one."""
+        from scipy.spatial import cKDTree
+
+        first_poses()
+        v, f = original(ds.reference) if ds.reference in samples else ds.reference_arrays()
+        d = decimation_of(v, f)
+        dec = d.apply(v, f)
+        to_decimated = cKDTree(dec[0]).query(v)[1].astype(np.int64)
+        to_decimated[d.representative] = np.arange(len(d.representative))
+        return dec, to_decimated
 
     def resample(s: Sample) -> Sample:
         @functools.cache
         def arrays() -> tuple[np.ndarray, np.ndarray]:
-            return reference() if s.name == ds.reference else decimated(*s.arrays(), n_vertices)
+            first_poses()
+            v, f = original(s.name)
+            try:
+                return decimation_of(v, f).apply(v, f)
+            except (ValueError, sc.MeshError) as e:
+                raise ValueError(f"{s.name}: decimation to {n_vertices} vertices: {e}") from e
 
         def labels() -> np.ndarray:
-            nearest = cKDTree(s.arrays()[0]).query(arrays()[0])[1]
-            original = s.labels()[nearest]
-            return np.where(original >= 0, reference_map()[np.maximum(original, 0)], -1)
+            first_poses()
+            own = decimation_of(*original(s.name)).representative
+            label = s.labels()[own]
+            to_decimated = reference()[1]
+            return np.where(label >= 0, to_decimated[np.maximum(label, 0)], -1)
 
         return Sample(s.name, s.path, s.split, labels, arrays)
 
     return Dataset(
         name or f"{ds.name}_{n_vertices}",
         reference=ds.reference,
-        n_classes=len(reference()[0]),
+        n_classes=len(reference()[0][0]),
         samples=[resample(s) for s in ds.samples],
-        _reference_arrays=reference,
+        _reference_arrays=lambda: reference()[0],
     )
 
 
