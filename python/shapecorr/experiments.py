@@ -285,8 +285,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "Functional map",
         "fmap",
         30.22,
-        dataset="tosca_mixed",
-        options=("--zoomout-samples", "5000"),
+        dataset="tosca_mixed_7k",
         why="The maps fail across classes: a cat or horse is not near-isometric to the "
         "reference dog0, which a functional map assumes. Into a reference of their own class "
         "the same shapes score 3.2–41.3 % exact (16.3 % on average) and cat2 → cat0 lands "
@@ -300,7 +299,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "Random forest",
         "forest",
         17.29,
-        dataset="tosca_mixed",
+        dataset="tosca_mixed_7k",
         why="Above the thesis, as on FAUST; one fixed split (2 cats, 1 dog, 1 horse), where the "
         "thesis averaged 5 test sets × 3 repeats.",
     ),
@@ -309,6 +308,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     ),
     Experiment(
         "t4.5-full", "4.5", "Our method", "train", 60.82, config="tosca", dataset="tosca_mixed_7k"
+    ),
+    Experiment(
+        "t4.5-full-shot",
+        "4.5",
+        "Our method with SHOT (795-d input, as on FAUST; the thesis uses 251-d here)",
+        "train",
+        None,
+        config="tosca_shot",
+        dataset="tosca_mixed_7k",
     ),
     Experiment(
         "t4.5-horses",
