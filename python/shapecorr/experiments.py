@@ -286,10 +286,10 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "fmap",
         30.22,
         dataset="tosca_mixed_7k",
-        why="The maps fail across classes: a cat or horse is not near-isometric to the "
-        "reference dog0, which a functional map assumes. Into a reference of their own class "
-        "the same shapes score 3.2–41.3 % exact (16.3 % on average) and cat2 → cat0 lands "
-        "73 % of points within 0.05 √area, against 28 % into dog0 "
+        why="It succeeds within the reference's class (dog6 → dog0 43.42 % exact) and fails "
+        "across classes (cat2 2.38, cat7 1.52, horse6 7.63 %): a cat or horse is not "
+        "near-isometric to the reference dog0, which a functional map assumes. At full "
+        "resolution the same shapes into a reference of their own class score 3.2–41.3 % "
         "(benches/tosca_fmap_classes.py, docs/baselines.md). One fixed split, where the "
         "thesis averaged 5 test sets × 3 repeats.",
     ),
@@ -300,14 +300,34 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "forest",
         17.29,
         dataset="tosca_mixed_7k",
-        why="Above the thesis, as on FAUST; one fixed split (2 cats, 1 dog, 1 horse), where the "
-        "thesis averaged 5 test sets × 3 repeats.",
+        why="Above the thesis, as on FAUST, on all 795 descriptor dimensions (SHOT included; "
+        "the thesis's networks here get 251); one fixed split (2 cats, 1 dog, 1 horse), where "
+        "the thesis averaged 5 test sets × 3 repeats.",
     ),
     Experiment(
-        "t4.5-gcnn3", "4.5", "GCNN3", "train", 45.23, config="tosca_gcnn3", dataset="tosca_mixed_7k"
+        "t4.5-gcnn3",
+        "4.5",
+        "GCNN3",
+        "train",
+        45.23,
+        config="tosca_gcnn3",
+        dataset="tosca_mixed_7k",
+        why="Trained 15 of the 100 epochs; on the 150-d geometry vector alone it learns as slowly "
+        "as on FAUST: 0.81 % after 10 epochs, 1.36 % after 15, training accuracy 1.8 %, both "
+        "still rising.",
     ),
     Experiment(
-        "t4.5-full", "4.5", "Our method", "train", 60.82, config="tosca", dataset="tosca_mixed_7k"
+        "t4.5-full",
+        "4.5",
+        "Our method",
+        "train",
+        60.82,
+        config="tosca",
+        dataset="tosca_mixed_7k",
+        why="On the thesis's 251-d input (no SHOT) the network does not generalise here: test "
+        "accuracy peaked at 4.10 % after epoch 12 and fell while training accuracy rose to 26 %, "
+        "and dog6, of the reference's class and triangulation, scores 0.96 %. The same network "
+        "with SHOT in the input has 56.90 % after 20 epochs (the next row; docs/training.md).",
     ),
     Experiment(
         "t4.5-full-shot",
@@ -376,7 +396,7 @@ TABLES = {
     "4.2": "Table 4.2: techniques",
     "4.3": "Table 4.3: architecture",
     "4.4": "Table 4.4: training length against accuracy and time",
-    "4.5": "Table 4.5: several classes (TOSCA cats, dogs, horses)",
+    "4.5": "Table 4.5: several classes (TOSCA cats, dogs, horses at 6890 points)",
     "remesh": "Robustness: trained on FAUST registrations, tested on FAUST_5k (remeshed)",
 }
 
