@@ -332,7 +332,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment(
         "t4.5-full-shot",
         "4.5",
-        "Our method with SHOT (795-d input, as on FAUST; the thesis uses 251-d here)",
+        "Our method with SHOT (795-d input; the thesis: 251-d)",
         "train",
         None,
         config="tosca_shot",
@@ -396,7 +396,7 @@ TABLES = {
     "4.2": "Table 4.2: techniques",
     "4.3": "Table 4.3: architecture",
     "4.4": "Table 4.4: training length against accuracy and time",
-    "4.5": "Table 4.5: several classes (TOSCA cats, dogs, horses at 6890 points)",
+    "4.5": "Table 4.5: several classes (TOSCA at 6890 points)",
     "remesh": "Robustness: trained on FAUST registrations, tested on FAUST_5k (remeshed)",
 }
 
