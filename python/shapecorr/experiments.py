@@ -347,6 +347,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         config="tosca",
         dataset="tosca_horses_7k",
         note="the thesis describes this task but gives no number",
+        why="8 of 100 epochs on the 251-d input; no horse is seen in training, and the network "
+        "does not generalise even within a class on this input (t4.5-full). The thesis calls "
+        "its own result on this task 'not satisfiable'.",
     ),
     # Robustness: trained on the registrations, scored on FAUST_5k
     Experiment(
