@@ -395,10 +395,10 @@ def resampled(
         return samples[name].arrays()
 
     @functools.cache
-    def first_poses() -> None:
-        """Make each triangulation's decimation on its first pose, in the dataset's order."""
-        for s in ds.samples:
-            decimation_of(*original(s.name))
+    def decimations() -> dict[str, Decimation]:
+        """Each sample's decimation, made on the first pose of its triangulation in the
+        dataset's order."""
+        return {s.name: decimation_of(*original(s.name)) for s in ds.samples}
 
     @functools.cache
     def reference() -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
@@ -406,9 +406,13 @@ def resampled(
         decimated vertex it represents, else the nearest one."""
         from scipy.spatial import cKDTree
 
-        first_poses()
-        v, f = original(ds.reference) if ds.reference in samples else ds.reference_arrays()
-        d = decimation_of(v, f)
+        if ds.reference in samples:
+            v, f = original(ds.reference)
+            d = decimations()[ds.reference]
+        else:
+            decimations()  # the samples' triangulations first, as everywhere
+            v, f = ds.reference_arrays()
+            d = decimation_of(v, f)
         dec = d.apply(v, f)
         to_decimated = cKDTree(dec[0]).query(v)[1].astype(np.int64)
         to_decimated[d.representative] = np.arange(len(d.representative))
@@ -417,17 +421,13 @@ def resampled(
     def resample(s: Sample) -> Sample:
         @functools.cache
         def arrays() -> tuple[np.ndarray, np.ndarray]:
-            first_poses()
-            v, f = original(s.name)
             try:
-                return decimation_of(v, f).apply(v, f)
+                return decimations()[s.name].apply(*original(s.name))
             except (ValueError, sc.MeshError) as e:
                 raise ValueError(f"{s.name}: decimation to {n_vertices} vertices: {e}") from e
 
         def labels() -> np.ndarray:
-            first_poses()
-            own = decimation_of(*original(s.name)).representative
-            label = s.labels()[own]
+            label = s.labels()[decimations()[s.name].representative]
             to_decimated = reference()[1]
             return np.where(label >= 0, to_decimated[np.maximum(label, 0)], -1)
 
