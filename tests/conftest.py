@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -10,6 +11,17 @@ import pytest
 import trimesh
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def one_blas_thread():
+    """A context with BLAS on one thread: multi-threaded BLAS spinning on shared cores runs
+    eigsh up to 6x slower (48 s against 8 s on FAUST). Without threadpoolctl (not a
+    dependency) it does nothing, and tests are only slower when the cores are busy."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
 
 
 def data_root() -> Path:

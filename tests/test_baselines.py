@@ -153,7 +153,7 @@ def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epo
     no_md = experiments.select("t4.2-no-md")[0]
 
     def result(epochs):
-        return experiments.Result(35.0, 80.0, 0.1, None, {"epochs_run": epochs})
+        return experiments.Result(35.0, 80.0, 0.1, None, {"epochs_run": epochs}, "area")
 
     complete_log = experiments._complete_model_log(tmp_path)
     note = experiments._complete_model_at_same_epochs(no_md, result(2), complete_log)

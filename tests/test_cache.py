@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -85,12 +87,17 @@ def test_bad_requests_are_refused(shape):
         cache.precompute_shape(mesh, np.arange(3), CONFIG, gv_range=1.0)
 
 
-def test_samples_are_scale_invariant(shape, arrays):
+@pytest.mark.parametrize("scale", ["area", "diameter"])
+def test_samples_are_scale_invariant(shape, arrays, scale):
     """A copy scaled by 3 (and moved) gives the same cached descriptors and patch operator:
-    spectra are taken at unit geodesic diameter and every radius is relative to it."""
+    spectra are taken at unit area (or unit geodesic diameter) and every radius is relative
+    to the diameter."""
     v, f, mesh = shape
+    config = dataclasses.replace(CONFIG, spectral_scale=scale)
+    if scale != CONFIG.spectral_scale:
+        arrays = cache.precompute_shape(mesh, np.arange(mesh.n_vertices), config, gv_range=50.0)
     big = sc.Mesh(3.0 * v + np.array([1.0, -2.0, 0.5]), f)
-    other = cache.precompute_shape(big, np.arange(mesh.n_vertices), CONFIG, gv_range=50.0)
+    other = cache.precompute_shape(big, np.arange(mesh.n_vertices), config, gv_range=50.0)
     np.testing.assert_allclose(other["evals"], arrays["evals"], rtol=1e-6, atol=1e-9)
     for block in ["gv", "hks", "shot"]:
         cols = arrays["descriptor_names"] == block

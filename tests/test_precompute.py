@@ -94,3 +94,27 @@ def test_worker_processes_give_the_same_files_as_one_process(folder, tmp_path):
     assert names == sorted(f.name for f in two.glob("*.npz")) and len(names) == 4
     a, b = cache.read_sample(one / names[1]), cache.read_sample(two / names[1])
     np.testing.assert_allclose(a.descriptors, b.descriptors, rtol=1e-5, atol=1e-7)
+
+
+def test_spectral_scale_is_recorded_and_a_foreign_gv_range_is_refused(folder, tmp_path):
+    area, diam = tmp_path / "area", tmp_path / "diameter"
+    assert run(folder, area, "--radius", "0.05", "--descriptors", "gv,hks") == 0
+    assert run(folder, diam, "--radius", "0.05", "--descriptors", "gv,hks",
+               "--spectral-scale", "diameter") == 0  # fmt: skip
+    a = cache.read_sample(sorted(area.glob("*.npz"))[0])
+    d = cache.read_sample(sorted(diam.glob("*.npz"))[0])
+    assert a.meta["config"]["spectral_scale"] == "area"
+    assert d.meta["config"]["spectral_scale"] == "diameter"
+    assert not np.allclose(a.evals, d.evals)  # the same shape in other units
+    # A test set must take the training cache's units along with its range.
+    with pytest.raises(SystemExit, match="--spectral-scale area"):
+        run(folder, tmp_path / "test", "--gv-range-from", str(area), "--spectral-scale",
+            "diameter")  # fmt: skip
+    assert run(folder, tmp_path / "test", "--gv-range-from", str(area)) == 0
+
+
+def test_a_config_recorded_before_spectral_scale_reads_back_as_diameter():
+    old = {"descriptors": ["gv", "hks"], "radius": 0.03}
+    assert cache.config_from_meta(old).spectral_scale == "diameter"
+    assert cache.config_from_meta(old).descriptors == ("gv", "hks")
+    assert cache.config_from_meta({**old, "spectral_scale": "area"}).spectral_scale == "area"

@@ -7,14 +7,12 @@ shape leaves its descriptors unchanged. Run with ``-s`` to see the measured numb
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 import shapecorr_rs as sc
-from conftest import data_root
+from conftest import data_root, one_blas_thread
 from shapecorr import spectral
 
 FAUST = data_root() / "MPI-FAUST" / "training" / "registrations"
@@ -22,15 +20,6 @@ FAUST_5K = data_root() / "FAUST_5k" / "vtx_5k"
 PAIRS = ("tr_reg_000", "tr_reg_017")  # subject 0 pose 0; subject 1 pose 7
 K = 100  # eigenpairs; docs/precompute.md has the numbers for the pipeline's 300 too
 N_TIMES, N_BASIS = 101, 150
-
-try:  # spinning multi-threaded BLAS on shared cores runs eigsh up to 6x slower (48 s vs 8 s)
-    from threadpoolctl import threadpool_limits
-
-    def _one_blas_thread():
-        return threadpool_limits(1, user_api="blas")
-
-except ImportError:  # not a dependency; without it the test is only slower when cores are busy
-    _one_blas_thread = contextlib.nullcontext
 
 pytestmark = pytest.mark.skipif(
     not (FAUST / "tr_reg_000.ply").is_file() or not (FAUST_5K / "corres").is_dir(),
@@ -40,7 +29,7 @@ pytestmark = pytest.mark.skipif(
 
 def _spectrum(v: np.ndarray, f: np.ndarray, k: int = K) -> tuple[spectral.Spectrum, sc.Mesh]:
     mesh = sc.Mesh(v, f)
-    with _one_blas_thread():
+    with one_blas_thread():
         return spectral.laplace_beltrami(mesh, k), mesh
 
 

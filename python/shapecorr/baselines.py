@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -96,7 +96,7 @@ def _reference_descriptors(cache_dir, shapes, blocks: tuple[str, ...]) -> np.nda
     import shapecorr_rs as sc
 
     ordered = [b for b in meta["config"]["descriptors"] if b in blocks]
-    config = cache.PrecomputeConfig(**{**meta["config"], "descriptors": ordered})
+    config = replace(cache.config_from_meta(meta["config"]), descriptors=ordered)
     d, _, _ = cache.shape_descriptors(sc.Mesh(*_reference_arrays(cache_dir)), config)
     return d
 

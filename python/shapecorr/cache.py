@@ -9,9 +9,10 @@ File format (``numpy.savez_compressed``, no pickles):
 ``descriptors`` (V, D) float32; ``descriptor_names`` (D,) str — block name per column;
 ``patch_row_nnz`` (V·Nρ·Nθ,) uint16 entries per row (the CSR row pointer is its cumulative
 sum), ``patch_indices`` uint16 (int32 above 65536 vertices), ``patch_data`` float32,
-``patch_shape`` (2,) int64; ``labels`` (V,) int64 (−1 unknown); ``evals`` (k,) float64 in
-1 / diameter² (the shape scaled to unit geodesic diameter); ``meta`` () str — the JSON of
-:class:`PrecomputeConfig` and the key.
+``patch_shape`` (2,) int64; ``labels`` (V,) int64 (−1 unknown); ``evals`` (k,) float64 of
+the shape scaled to unit surface area (1 / area units; unit geodesic diameter with
+``spectral_scale="diameter"``); ``meta`` () str — the JSON of :class:`PrecomputeConfig`
+and the key.
 """
 
 from __future__ import annotations
@@ -32,7 +33,12 @@ import scipy.sparse as sp
 import shapecorr_rs as sc
 from shapecorr import spectral
 
-FORMAT_VERSION = 3  # 2: spectra at unit geodesic diameter; 3: compact CSR pointers/indices
+# 2: spectra at unit geodesic diameter; 3: compact CSR pointers/indices; 4: spectra at unit
+# area by default (PrecomputeConfig.spectral_scale)
+FORMAT_VERSION = 4
+# The kept eigenpairs (precompute's CACHE/spectra/) are in mesh units and unchanged since 3.
+SPECTRUM_FORMAT_VERSION = 3
+SPECTRAL_SCALES = ("area", "diameter")
 DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
 
 
@@ -40,7 +46,15 @@ DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
 class PrecomputeConfig:
     """Everything that determines a cached sample. Radii are fractions of the geodesic
     diameter. ``descriptors`` picks and orders the blocks: ``gv`` (150-d geometry vector),
-    ``hks`` (101-d), ``wks`` (100-d), ``shot`` (544-d); the thesis uses gv+hks+shot (795-d)."""
+    ``hks`` (101-d), ``wks`` (100-d), ``shot`` (544-d); the thesis uses gv+hks+shot (795-d).
+
+    ``spectral_scale``: the spectral descriptors (gv, HKS, WKS) are computed on the shape
+    scaled to unit surface area (``"area"``) or to unit geodesic diameter (``"diameter"``,
+    what every cache before format 4 did). Area is the default because it hardly changes
+    with pose while the diameter does: over TOSCA's dog poses the diameter varies by ±6 % at
+    an area within ±0.5 %, which moves eigenvalues by up to 19 % and scales every HKS value
+    with them (docs/spectral.md).
+    """
 
     descriptors: tuple[str, ...] = ("gv", "hks", "shot")
     n_eigen: int = 300
@@ -54,6 +68,7 @@ class PrecomputeConfig:
     n_rho: int = 5
     n_theta: int = 16
     interpolation: str = "soft"
+    spectral_scale: str = "area"
 
     def __post_init__(self):
         unknown = [d for d in self.descriptors if d not in DESCRIPTOR_BLOCKS]
@@ -62,6 +77,17 @@ class PrecomputeConfig:
                 f"descriptors must be a non-empty selection of {DESCRIPTOR_BLOCKS}, got "
                 f"{self.descriptors}"
             )
+        if self.spectral_scale not in SPECTRAL_SCALES:
+            raise ValueError(
+                f"spectral_scale must be one of {SPECTRAL_SCALES}, got {self.spectral_scale!r}"
+            )
+
+
+def config_from_meta(fields: dict) -> PrecomputeConfig:
+    """The :class:`PrecomputeConfig` recorded in a cache file's or a model's meta (JSON lists
+    become tuples). A config recorded before ``spectral_scale`` existed was ``"diameter"``."""
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    return PrecomputeConfig(**{"spectral_scale": "diameter", **fields})
 
 
 def cache_key(
@@ -92,8 +118,19 @@ def spectral_key(vertices: np.ndarray, faces: np.ndarray, config: PrecomputeConf
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
-    h.update(repr((config.n_eigen, config.mass, FORMAT_VERSION)).encode())
+    h.update(repr((config.n_eigen, config.mass, SPECTRUM_FORMAT_VERSION)).encode())
     return h.hexdigest()
+
+
+def spectral_length(mesh: sc.Mesh, scale: str) -> float:
+    """The length (mesh units) a mesh is divided by before its spectral descriptors are
+    computed: √(surface area) for ``scale="area"``, the geodesic diameter for
+    ``"diameter"``."""
+    if scale == "area":
+        return float(np.sqrt(mesh.area))
+    if scale == "diameter":
+        return mesh.geodesic_diameter()
+    raise ValueError(f"spectral_scale must be one of {SPECTRAL_SCALES}, got {scale!r}")
 
 
 def shape_descriptors(
@@ -104,10 +141,11 @@ def shape_descriptors(
     spectrum: spectral.Spectrum | None = None,
 ) -> tuple[np.ndarray, np.ndarray, spectral.Spectrum]:
     """The descriptor blocks of ``config`` for one mesh: (V, D) float32, the block name of
-    each column (D,), and the spectrum at unit geodesic diameter they came from."""
+    each column (D,), and the spectrum they came from, of the shape scaled to unit area (or
+    unit diameter, by ``config.spectral_scale``)."""
     if spectrum is None:
         spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
-    spectrum = spectrum.rescaled(mesh.geodesic_diameter())
+    spectrum = spectrum.rescaled(spectral_length(mesh, config.spectral_scale))
     blocks, names = [], []
     for block in config.descriptors:
         if block == "gv":
@@ -135,8 +173,9 @@ def precompute_shape(
 ) -> dict[str, np.ndarray]:
     """The arrays of one cached sample (see the module docstring) for a validated mesh.
 
-    Spectral descriptors are computed on the shape scaled to unit geodesic diameter, so
-    eigenvalues (``evals``) are in units of 1 / diameter². ``gv_range`` is λ_max of the
+    Spectral descriptors are computed on the shape scaled to unit surface area (or unit
+    geodesic diameter, by ``config.spectral_scale``), and ``evals`` are in those units.
+    ``gv_range`` is λ_max of the
     geometry vector in those units, fitted on the training shapes
     (:func:`shapecorr.spectral.fit_geometry_vector_range`); it is required when ``gv`` is
     selected. A ``spectrum`` computed earlier (with ``config.n_eigen`` pairs, in the mesh's

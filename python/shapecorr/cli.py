@@ -107,12 +107,13 @@ def precompute_command(ns: argparse.Namespace) -> int:
             n_eigen=ns.eigen,
             radius=ns.radius,
             interpolation=ns.interpolation,
+            spectral_scale=ns.spectral_scale,
         )
+        gv_range = read_gv_range(ns.gv_range_from, config) if ns.gv_range_from else None
     except ValueError as e:
         raise SystemExit(str(e)) from None
     dataset = load_dataset(ns.dataset)
     out = Path(ns.out or Path("cache") / Path(ns.dataset).name)
-    gv_range = read_gv_range(ns.gv_range_from) if ns.gv_range_from else None
     out.mkdir(parents=True, exist_ok=True)
     k, n = ns.shard
     if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
@@ -313,6 +314,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--radius", type=float, default=0.01, help="patch radius / geodesic diameter")
     p.add_argument("--eigen", type=int, default=300, help="Laplace–Beltrami eigenpairs")
     p.add_argument("--interpolation", default="soft", choices=["soft", "barycentric"])
+    p.add_argument(
+        "--spectral-scale",
+        default="area",
+        choices=["area", "diameter"],
+        help="scale shapes to unit area (default) or unit geodesic diameter for gv/HKS/WKS",
+    )
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
     p.add_argument("--shard", type=_shard, default=(0, 1), help="K/N: this machine's share")
     p.add_argument("--threads", type=int, default=None, help="threads per worker (Rust)")

@@ -104,8 +104,8 @@ def write_evaluation(
 ) -> dict[str, metrics.Evaluation]:
     """Score ``predictions`` (name → (predicted reference vertex, labels)) against the
     reference geodesics of ``cache_dir``; write ``evaluation.json`` (``summary``, the
-    ``command`` that asked for it, machine, commit, and one entry per normaliser) and the
-    curves to ``out_dir``; return normaliser → evaluation."""
+    ``command`` that asked for it, machine, commit, the cache's ``spectral_scale``, and one
+    entry per normaliser) and the curves to ``out_dir``; return normaliser → evaluation."""
     ref = reference_mesh(cache_dir)
     geodesics = metrics.ReferenceGeodesics.from_mesh(
         ref, Path(cache_dir) / "geodesics", threads=threads
@@ -113,7 +113,14 @@ def write_evaluation(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
-    summary = {"method": label, "cache": str(cache_dir), **summary, **provenance.stamp(command)}
+    precomputed = cache.read_meta(cache_files(cache_dir)[0]).get("config", {})
+    summary = {
+        "method": label,
+        "cache": str(cache_dir),
+        "spectral_scale": cache.config_from_meta(precomputed).spectral_scale,
+        **summary,
+        **provenance.stamp(command),
+    }
     for normaliser in NORMALISERS:
         ev = metrics.evaluate(predictions, geodesics, normaliser)
         results[normaliser] = ev
@@ -174,7 +181,7 @@ class Match:
 
 def _shape_input(mesh: sc.Mesh, model: TrainedModel, threads: int | None):
     meta = model.cache_meta
-    config = cache.PrecomputeConfig(**_config_fields(meta["precompute"]))
+    config = cache.config_from_meta(meta["precompute"])
     arrays = cache.precompute_shape(
         mesh, np.full(mesh.n_vertices, -1), config, meta.get("gv_range"), threads
     )
@@ -186,10 +193,6 @@ def _shape_input(mesh: sc.Mesh, model: TrainedModel, threads: int | None):
     )
     op = TorchPatchOperator.from_scipy(patch, config.n_rho, config.n_theta)
     return arrays["descriptors"], arrays["descriptor_names"], op
-
-
-def _config_fields(d: dict) -> dict:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
 
 
 def match_meshes(

@@ -547,17 +547,20 @@ class Result:
     mean_error: float  # ÷ √area
     evaluation: metrics.Evaluation
     run: dict
+    spectral_scale: str  # of the scored cache; records before format 4 are all "diameter"
 
 
 def load_result(folder: Path) -> Result | None:
     path = folder / "evaluation.json"
     if not path.is_file():
         return None
-    ev = metrics.Evaluation.from_json(json.dumps(json.loads(path.read_text())["sqrt_area"]))
+    scored = json.loads(path.read_text())
+    ev = metrics.Evaluation.from_json(json.dumps(scored["sqrt_area"]))
     run_json = folder / "run.json"
     record = json.loads(run_json.read_text()) if run_json.is_file() else {}
     within = float(np.interp(0.05, ev.thresholds, ev.pooled_curve))
-    return Result(100 * ev.pooled_accuracy, 100 * within, ev.pooled_mean_error, ev, record)
+    scale = scored.get("spectral_scale", "diameter")
+    return Result(100 * ev.pooled_accuracy, 100 * within, ev.pooled_mean_error, ev, record, scale)
 
 
 def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
@@ -578,6 +581,8 @@ def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
         )
     if r.run.get("recorded_after_the_run"):
         bits.append("recorded after the run")
+    if r.spectral_scale != "area":
+        bits.append(f"spectra at unit {r.spectral_scale}")
     m = r.run.get("machine") or {}
     if m:
         bits.append(m.get("gpu") or f"CPU, {m.get('cores')} cores")
@@ -687,6 +692,11 @@ def report(
         "- Runs marked **shortened** stopped before the configured epochs (CPU only); their "
         "numbers are not comparable with the thesis's 100-epoch runs.",
         "- Reproduce any row with the command in its `run.json`, or `shapecorr experiment ID`.",
+        "- Rows marked *spectra at unit diameter* were precomputed before cache format 4, "
+        "with every shape scaled to unit geodesic diameter for its geometry vector and HKS; "
+        "since then shapes are scaled to unit area, which keeps the descriptors of one "
+        "surface in different poses alike (docs/precompute.md). Their commit reproduces "
+        "them; `shapecorr precompute --spectral-scale diameter` does too.",
         "",
     ]
     text = "\n".join(lines)

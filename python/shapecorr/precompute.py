@@ -100,9 +100,10 @@ def keep_training_spectra(
 
 
 def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) -> float:
-    """λ_max of the geometry vector (1 / diameter² units) from the training shapes, each
-    scaled to unit geodesic diameter; cached in gv_range.json. A training shape that cannot
-    be read or solved is left out with a message (the per-shape pass then fails on it)."""
+    """λ_max of the geometry vector from the training shapes, each scaled as
+    ``config.spectral_scale`` says (unit area by default); cached in gv_range.json. A
+    training shape that cannot be read or solved is left out with a message (the per-shape
+    pass then fails on it)."""
     train = dataset.split("train")
     if not train:
         raise ValueError(f"dataset {dataset.name} has no training shapes to fit the range on")
@@ -121,8 +122,8 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
     evals = []
     for s in tqdm(train, desc="gv range", unit="shape", file=sys.stderr, leave=False):
         try:
-            diameter = _mesh(s)[0].geodesic_diameter()
-            evals.append(_spectrum(s, out, config, keep=True).rescaled(diameter))
+            length = cache.spectral_length(_mesh(s)[0], config.spectral_scale)
+            evals.append(_spectrum(s, out, config, keep=True).rescaled(length))
         except (sc.MeshError, spectral.SpectrumError, OSError, ValueError) as e:
             # the shape is reported again, and fails the run, in the per-shape pass
             tqdm.write(f"gv range: leaving out {s.path or s.name}: {e}", file=sys.stderr)
@@ -157,12 +158,22 @@ def write_reference(dataset: Dataset, out: Path) -> None:
     cache.write_atomic_arrays(path, {"vertices": np.asarray(v), "faces": np.asarray(f)})
 
 
-def read_gv_range(cache_dir: str | Path) -> float:
-    """The geometry-vector range fitted for another cache (its ``gv_range.json``)."""
+def read_gv_range(cache_dir: str | Path, config: cache.PrecomputeConfig | None = None) -> float:
+    """The geometry-vector range fitted for another cache (its ``gv_range.json``). With
+    ``config``, its eigenvalues must be in the same units (``spectral_scale``) as the
+    range's, or a ValueError says so."""
     path = Path(cache_dir) / "gv_range.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: precompute the training set there first")
-    return float(json.loads(path.read_text())["lambda_max"])
+    record = json.loads(path.read_text())
+    if config is not None:
+        fitted = cache.config_from_meta(record.get("ident", {}).get("config", {})).spectral_scale
+        if fitted != config.spectral_scale:
+            raise ValueError(
+                f"{path} was fitted on shapes at unit {fitted}, but this precompute scales "
+                f"to unit {config.spectral_scale}: pass --spectral-scale {fitted}"
+            )
+    return float(record["lambda_max"])
 
 
 def precompute_dataset(
