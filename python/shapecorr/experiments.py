@@ -302,7 +302,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         why="Above the thesis, as on FAUST, on all 795 descriptor dimensions (SHOT included; "
         "the thesis's networks here get 251); one fixed split (2 cats, 1 dog, 1 horse), where "
-        "the thesis averaged 5 test sets × 3 repeats.",
+        "the thesis averaged 5 test sets × 3 repeats. 43.29 % on spectra at unit diameter.",
     ),
     Experiment(
         "t4.5-gcnn3",
@@ -324,10 +324,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         60.82,
         config="tosca",
         dataset="tosca_mixed_7k",
-        why="On the thesis's 251-d input (no SHOT) the network does not generalise here: test "
-        "accuracy peaked at 4.10 % after epoch 12 and fell while training accuracy rose to 26 %, "
-        "and dog6, of the reference's class and triangulation, scores 0.96 %. The same network "
-        "with SHOT in the input has 56.90 % after 20 epochs (the next row; docs/training.md).",
+        why="20 of 100 epochs on the thesis's 251-d input (no SHOT), on spectra at unit area: "
+        "test accuracy levels off near 9.8 % after epoch 15 (training accuracy 27.7 %); cat2 "
+        "10.56, cat7 5.18, dog6 6.83, horse6 16.72 %. At unit geodesic diameter, which moves "
+        "with pose and scaled every HKS value with it, the same run peaked at 4.10 % after "
+        "12 and had 2.87 after 30. The network with SHOT in the input had 56.90 % after 20 "
+        "epochs (the next row, at unit diameter; docs/training.md).",
     ),
     Experiment(
         "t4.5-full-shot",
