@@ -39,13 +39,14 @@ def faust_path() -> Path:
     return FAUST_000
 
 
-def precomputed_cache(tmp_path_factory, dataset) -> Path:
-    """A small dataset precomputed into a fresh folder (60 eigenpairs, radius 3 %)."""
+def precomputed_cache(tmp_path_factory, dataset, **settings) -> Path:
+    """A small dataset precomputed into a fresh folder (60 eigenpairs, radius 3 %, and any
+    other ``PrecomputeConfig`` settings given)."""
     from shapecorr import cache
     from shapecorr.precompute import precompute_dataset
 
     out = tmp_path_factory.mktemp("cache")
-    config = cache.PrecomputeConfig(n_eigen=60, radius=0.03)
+    config = cache.PrecomputeConfig(**{"n_eigen": 60, "radius": 0.03, **settings})
     report = precompute_dataset(dataset, out, config, progress=False)
     assert report.ok, report.summary()
     return out

@@ -140,6 +140,13 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
             "--gv-range-from cache/faust_r3"
         ).split()
     )
+    # A filled training cache passes its spectral scale on to the test set's precompute.
+    train_cache = tmp_path / "cache" / "faust_r3"
+    train_cache.mkdir(parents=True)
+    meta = {"config": {"descriptors": ["gv", "hks"]}}  # from before spectral_scale
+    cache.write_atomic_arrays(train_cache / "a-0.npz", {"meta": np.array(json.dumps(meta))})
+    pre_test = experiments.commands(remeshed)[0]
+    assert pre_test[-4:] == ["--gv-range-from", "cache/faust_r3", "--spectral-scale", "diameter"]
     default = experiments.commands(experiments.select("t4.1-full")[0])
     assert default[0][:4] == ["precompute", "faust", "--out", "cache/faust"]
     assert "--radius" not in default[0]

@@ -148,6 +148,34 @@ def test_resume_refuses_another_configuration(cache_dir, tmp_path):
         train.train(cache_dir, run, other, TRAIN, progress=False, resume=True)
 
 
+def test_resume_refuses_a_cache_precomputed_otherwise(
+    cache_dir, tmp_path, tmp_path_factory, dataset
+):
+    """A checkpoint trained on unit-area spectra does not go on with unit-diameter ones (the
+    same shapes and names, other inputs), and evaluation refuses the mix as well."""
+    run = tmp_path / "run"
+    train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=1), progress=False)
+    other = precomputed_cache(tmp_path_factory, dataset, spectral_scale="diameter")
+    with pytest.raises(ValueError, match="other settings"):
+        train.train(
+            other, run, NET, dataclasses.replace(TRAIN, epochs=2), progress=False, resume=True
+        )
+    with pytest.raises(ValueError, match="spectral-scale"):
+        evaluate.evaluate_model(run / "model.pt", other, tmp_path / "eval")
+    # A cache folder holding both versions of a shape is refused by training and baselines.
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for src in (cache_dir, other):
+        for f in sorted(src.glob("*.npz"))[:2]:
+            (mixed / f.name).write_bytes(f.read_bytes())
+    with pytest.raises(ValueError, match="precomputed differently"):
+        train.train(mixed, tmp_path / "run2", NET, TRAIN, progress=False)
+    from shapecorr import baselines
+
+    with pytest.raises(ValueError, match="precomputed differently"):
+        baselines._metas(mixed)
+
+
 def test_a_schedule_for_untrained_epochs_may_be_added_on_resume_and_equals_one_from_scratch(
     cache_dir, tmp_path
 ):

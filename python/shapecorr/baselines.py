@@ -28,8 +28,24 @@ from shapecorr.train import cache_files
 
 
 def _metas(cache_dir) -> list[tuple[Path, dict]]:
-    """(path, meta) of every cached shape, without reading any arrays."""
-    return [(path, cache.read_meta(path)) for path in cache_files(cache_dir)]
+    """(path, meta) of every cached shape, without reading any arrays. The shapes must have
+    been precomputed alike (:func:`cache.same_setup`) and each must appear once, or a
+    ValueError names the stale file."""
+    out, seen = [], {}
+    for path in cache_files(cache_dir):
+        meta = cache.read_meta(path)
+        if out and not cache.same_setup(meta, out[0][1]):
+            raise ValueError(
+                f"{path.name} was precomputed differently from {out[0][0].name} in {cache_dir}"
+            )
+        name = meta.get("name", path.stem)
+        if name in seen:
+            raise ValueError(
+                f"{path.name} and {seen[name]} both hold shape {name!r}: delete the stale file"
+            )
+        seen[name] = path.name
+        out.append((path, meta))
+    return out
 
 
 def _cached(cache_dir, split: str | None):
@@ -219,7 +235,12 @@ def _check_same_setup(train_cache, cache_dir, train_meta: dict, test_meta: dict)
     if not same_ref:
         raise ValueError(f"{train_cache} and {cache_dir} have different reference shapes")
     for key in ("config", "gv_range", "n_classes"):
-        if train_meta.get(key) != test_meta.get(key):
+        same = (
+            cache.same_precompute(train_meta.get(key), test_meta.get(key))
+            if key == "config"
+            else train_meta.get(key) == test_meta.get(key)
+        )
+        if not same:
             raise ValueError(
                 f"{train_cache} and {cache_dir} were precomputed with another {key} "
                 f"({train_meta.get(key)} vs {test_meta.get(key)}); use --gv-range-from and the "

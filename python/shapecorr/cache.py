@@ -51,9 +51,9 @@ class PrecomputeConfig:
     ``spectral_scale``: the spectral descriptors (gv, HKS, WKS) are computed on the shape
     scaled to unit surface area (``"area"``) or to unit geodesic diameter (``"diameter"``,
     what every cache before format 4 did). Area is the default because it hardly changes
-    with pose while the diameter does: over TOSCA's dog poses the diameter varies by ±6 % at
-    an area within ±0.5 %, which moves eigenvalues by up to 19 % and scales every HKS value
-    with them (docs/spectral.md).
+    with pose while the diameter does: between two TOSCA dog poses the diameter differs by
+    up to 8.8 % at areas within 0.7 %, which moves eigenvalues by up to 19 % and scales every
+    HKS value with them (docs/precompute.md, "Spectral descriptors across poses").
     """
 
     descriptors: tuple[str, ...] = ("gv", "hks", "shot")
@@ -88,6 +88,23 @@ def config_from_meta(fields: dict) -> PrecomputeConfig:
     become tuples). A config recorded before ``spectral_scale`` existed was ``"diameter"``."""
     fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
     return PrecomputeConfig(**{"spectral_scale": "diameter", **fields})
+
+
+def same_precompute(a: dict | None, b: dict | None) -> bool:
+    """Whether two recorded precompute configs (meta ``config`` dicts) are the same
+    settings, a config from before ``spectral_scale`` counting as ``"diameter"``."""
+    if a is None or b is None:
+        return a is b
+    return config_from_meta(a) == config_from_meta(b)
+
+
+def same_setup(a: dict, b: dict) -> bool:
+    """Whether two cache files' metas were precomputed alike: the same precompute settings
+    (:func:`same_precompute`), geometry-vector range, classes, reference and dataset."""
+    keys = ("gv_range", "n_classes", "reference", "dataset")
+    return same_precompute(a.get("config"), b.get("config")) and all(
+        a.get(k) == b.get(k) for k in keys
+    )
 
 
 def cache_key(

@@ -63,13 +63,12 @@ def predict_cache(
                 f"the model predicts {model.n_classes}"
             )
         trained = model.cache_meta
-        if s.meta.get("config") != trained["precompute"] or s.meta.get("gv_range") != trained.get(
-            "gv_range"
-        ):
+        same = cache.same_precompute(s.meta.get("config"), trained["precompute"])
+        if not same or s.meta.get("gv_range") != trained.get("gv_range"):
             raise ValueError(
                 f"{path.name} was precomputed with other settings or another geometry-vector "
                 f"range than the model's training cache (use --gv-range-from and the same "
-                f"descriptors and radius)"
+                f"descriptors, radius and --spectral-scale)"
             )
         name = s.meta.get("name", path.stem)
         if name in out:
@@ -113,7 +112,7 @@ def write_evaluation(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
-    precomputed = cache.read_meta(cache_files(cache_dir)[0]).get("config", {})
+    precomputed = cache.read_meta(cache_files(cache_dir)[0])["config"]
     summary = {
         "method": label,
         "cache": str(cache_dir),

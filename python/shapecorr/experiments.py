@@ -437,7 +437,12 @@ def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[
     if exp.test_dataset:
         test_cache = f"cache/{exp.cache_name(exp.test_dataset)}"
         if not _has_samples(test_cache):
-            cmds.append(exp.precompute(exp.test_dataset, jobs) + ["--gv-range-from", train_cache])
+            scale = _spectral_scale(train_cache)  # the test set in the training cache's units
+            cmds.append(
+                exp.precompute(exp.test_dataset, jobs)
+                + ["--gv-range-from", train_cache]
+                + ([] if scale is None else ["--spectral-scale", scale])
+            )
     out = f"runs/{exp.id}"
     if exp.method == "train":
         # shared by rows that train the same model
@@ -452,6 +457,14 @@ def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[
             baseline += ["--train-cache", train_cache]
         cmds.append(baseline + list(exp.options))
     return cmds
+
+
+def _spectral_scale(cache_dir: str) -> str | None:
+    """The spectral scale a filled cache folder was precomputed at; None if it is empty."""
+    files = sorted(Path(cache_dir).glob("*.npz"))
+    if not files:
+        return None
+    return cache.config_from_meta(cache.read_meta(files[0])["config"]).spectral_scale
 
 
 def _has_samples(cache_dir: str) -> bool:
@@ -583,7 +596,7 @@ def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
         )
     if r.run.get("recorded_after_the_run"):
         bits.append("recorded after the run")
-    if r.spectral_scale != "area":
+    if r.spectral_scale != "area" and exp.method != "blended":  # blended uses no spectra
         bits.append(f"spectra at unit {r.spectral_scale}")
     m = r.run.get("machine") or {}
     if m:
@@ -698,7 +711,7 @@ def report(
         "with every shape scaled to unit geodesic diameter for its geometry vector and HKS; "
         "since then shapes are scaled to unit area, which keeps the descriptors of one "
         "surface in different poses alike (docs/precompute.md). Their commit reproduces "
-        "them; `shapecorr precompute --spectral-scale diameter` does too.",
+        "them; `shapecorr precompute --spectral-scale diameter` gives their inputs.",
         "",
     ]
     text = "\n".join(lines)

@@ -74,7 +74,7 @@ def load_shapes(
         common["precompute"] = s.meta.get("config")
         if meta is None:
             meta = common
-        elif common != meta:
+        elif not _same_cache(common, meta):
             raise ValueError(f"{path.name} was precomputed differently from the rest of the cache")
         name = s.meta.get("name", path.stem)
         if name in seen:
@@ -290,6 +290,12 @@ def train(
                 f"{last} was written by a different configuration; not resuming (only "
                 "epochs, and the learning-rate schedule of epochs not yet trained, may change)"
             )
+        if "cache" in ckpt and not _same_cache(ckpt["cache"], meta):
+            raise ValueError(
+                f"{last} was trained on a cache precomputed with other settings (descriptors, "
+                f"radius, spectral scale or geometry-vector range) than {cache_dir}; not "
+                "resuming: train into a new --out"
+            )
         model.load_state_dict(ckpt["model"])  # copied onto the model's device
         optimizer.load_state_dict(ckpt["optimizer"])
         rows = ckpt["metrics"]
@@ -400,6 +406,14 @@ def train(
         dist.barrier()
         dist.destroy_process_group()
     return rows
+
+
+def _same_cache(a: dict, b: dict) -> bool:
+    """Whether two caches' common metas (:func:`load_shapes`) describe the same inputs."""
+    keys = ("n_classes", "reference", "dataset", "gv_range")
+    return cache.same_precompute(a.get("precompute"), b.get("precompute")) and all(
+        a.get(k) == b.get(k) for k in keys
+    )
 
 
 def _upgrade_header(ckpt: dict) -> None:
