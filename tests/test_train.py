@@ -173,7 +173,7 @@ def test_resume_refuses_a_cache_precomputed_otherwise(
     from shapecorr import baselines
 
     with pytest.raises(ValueError, match="precomputed differently"):
-        baselines._metas(mixed)
+        baselines._cached(mixed, None)
 
 
 def test_a_schedule_for_untrained_epochs_may_be_added_on_resume_and_equals_one_from_scratch(

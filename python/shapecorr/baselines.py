@@ -24,28 +24,7 @@ from tqdm import tqdm
 
 from shapecorr import blended, cache, datasets, fmaps, forest, metrics
 from shapecorr.evaluate import write_evaluation
-from shapecorr.train import cache_files
-
-
-def _metas(cache_dir) -> list[tuple[Path, dict]]:
-    """(path, meta) of every cached shape, without reading any arrays. The shapes must have
-    been precomputed alike (:func:`cache.same_setup`) and each must appear once, or a
-    ValueError names the stale file."""
-    out, seen = [], {}
-    for path in cache_files(cache_dir):
-        meta = cache.read_meta(path)
-        if out and not cache.same_setup(meta, out[0][1]):
-            raise ValueError(
-                f"{path.name} was precomputed differently from {out[0][0].name} in {cache_dir}"
-            )
-        name = meta.get("name", path.stem)
-        if name in seen:
-            raise ValueError(
-                f"{path.name} and {seen[name]} both hold shape {name!r}: delete the stale file"
-            )
-        seen[name] = path.name
-        out.append((path, meta))
-    return out
+from shapecorr.train import cache_metas as _metas
 
 
 def _cached(cache_dir, split: str | None):

@@ -98,11 +98,13 @@ def same_precompute(a: dict | None, b: dict | None) -> bool:
     return config_from_meta(a) == config_from_meta(b)
 
 
-def same_setup(a: dict, b: dict) -> bool:
-    """Whether two cache files' metas were precomputed alike: the same precompute settings
-    (:func:`same_precompute`), geometry-vector range, classes, reference and dataset."""
+def same_setup(a: dict, b: dict, config_key: str = "config") -> bool:
+    """Whether two metas were precomputed alike: the same precompute settings (under
+    ``config_key``; :func:`same_precompute`), geometry-vector range, classes, reference and
+    dataset. Cache files hold the settings under ``config``, a model's cache meta under
+    ``precompute``."""
     keys = ("gv_range", "n_classes", "reference", "dataset")
-    return same_precompute(a.get("config"), b.get("config")) and all(
+    return same_precompute(a.get(config_key), b.get(config_key)) and all(
         a.get(k) == b.get(k) for k in keys
     )
 

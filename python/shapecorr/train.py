@@ -62,27 +62,40 @@ def cache_files(cache_dir: str | os.PathLike) -> list[Path]:
     return files
 
 
+def cache_metas(cache_dir: str | os.PathLike) -> list[tuple[Path, dict]]:
+    """(path, meta) of every sample file of a cache, without reading any arrays. The files
+    must have been precomputed alike (:func:`cache.same_setup`) and hold each shape once,
+    or a ValueError names the file at fault."""
+    out, seen = [], {}
+    for path in cache_files(cache_dir):
+        meta = cache.read_meta(path)
+        if out and not cache.same_setup(meta, out[0][1]):
+            raise ValueError(f"{path.name} was precomputed differently from the rest of the cache")
+        name = meta.get("name", path.stem)
+        if name in seen:
+            raise ValueError(
+                f"{path.name} and {seen[name]} both hold shape {name!r}: the mesh or the "
+                f"settings changed since an earlier precompute; delete the stale file"
+            )
+        seen[name] = path.name
+        out.append((path, meta))
+    return out
+
+
 def load_shapes(
     cache_dir: str | os.PathLike, blocks: tuple[str, ...], device: torch.device
 ) -> tuple[list[Shape], dict]:
     """Every cached sample as a :class:`Shape` on ``device``, and the cache's common meta
-    (n_classes, reference, precompute config, gv range). Samples must agree on those."""
-    shapes, meta, seen = [], None, {}
-    for path in cache_files(cache_dir):
+    (n_classes, reference, precompute config, gv range). Samples must agree on those
+    (:func:`cache_metas`)."""
+    metas = cache_metas(cache_dir)
+    first = metas[0][1]
+    meta = {k: first.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
+    meta["precompute"] = first.get("config")
+    shapes = []
+    for path, file_meta in metas:
         s = cache.read_sample(path)
-        common = {k: s.meta.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
-        common["precompute"] = s.meta.get("config")
-        if meta is None:
-            meta = common
-        elif not _same_cache(common, meta):
-            raise ValueError(f"{path.name} was precomputed differently from the rest of the cache")
-        name = s.meta.get("name", path.stem)
-        if name in seen:
-            raise ValueError(
-                f"{path.name} and {seen[name]} both hold shape {name!r}: the mesh changed "
-                f"since an earlier precompute; delete the stale file"
-            )
-        seen[name] = path.name
+        name = file_meta.get("name", path.stem)
         x = select_descriptors(s.descriptors, s.descriptor_names, blocks)
         shapes.append(
             Shape(
@@ -290,7 +303,7 @@ def train(
                 f"{last} was written by a different configuration; not resuming (only "
                 "epochs, and the learning-rate schedule of epochs not yet trained, may change)"
             )
-        if "cache" in ckpt and not _same_cache(ckpt["cache"], meta):
+        if "cache" in ckpt and not cache.same_setup(ckpt["cache"], meta, "precompute"):
             raise ValueError(
                 f"{last} was trained on a cache precomputed with other settings (descriptors, "
                 f"radius, spectral scale or geometry-vector range) than {cache_dir}; not "
@@ -406,14 +419,6 @@ def train(
         dist.barrier()
         dist.destroy_process_group()
     return rows
-
-
-def _same_cache(a: dict, b: dict) -> bool:
-    """Whether two caches' common metas (:func:`load_shapes`) describe the same inputs."""
-    keys = ("n_classes", "reference", "dataset", "gv_range")
-    return cache.same_precompute(a.get("precompute"), b.get("precompute")) and all(
-        a.get(k) == b.get(k) for k in keys
-    )
 
 
 def _upgrade_header(ckpt: dict) -> None:
