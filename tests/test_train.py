@@ -140,6 +140,35 @@ def test_a_crashed_run_resumes_to_the_same_weights(cache_dir, tmp_path):
     assert [r["train_loss"] for r in resumed] == [r["train_loss"] for r in rows]
 
 
+def test_operators_read_from_disk_train_to_the_same_weights(cache_dir, tmp_path, monkeypatch):
+    """With the operators on disk a run holds none beyond its budget, reads each from its
+    cache file at every use (budget 0) or once (a budget that holds them all), and trains
+    exactly as a run that holds them all from the start."""
+    held = train.train(cache_dir, tmp_path / "held", NET, TRAIN, progress=False)
+    reads = []
+    read_patch = cache.read_patch
+    monkeypatch.setattr(cache, "read_patch", lambda path: reads.append(path) or read_patch(path))
+    n_shapes = len(train.cache_files(cache_dir))
+    for budget, expected_reads in ((0.0, TRAIN.epochs * n_shapes), (1e12, n_shapes)):
+        reads.clear()
+        run = tmp_path / f"disk-{budget:g}"
+        rows = train.train(
+            cache_dir,
+            run,
+            NET,
+            TRAIN,
+            progress=False,
+            operators_on_disk=True,
+            operator_memory=budget,
+        )
+        assert len(reads) == expected_reads, budget
+        a, b = _weights(tmp_path / "held"), _weights(run)
+        for k in a:
+            assert torch.equal(a[k], b[k]), (budget, k)
+        for r, h in zip(rows, held, strict=True):
+            assert (r["train_loss"], r["test_accuracy"]) == (h["train_loss"], h["test_accuracy"])
+
+
 def test_resume_refuses_another_configuration(cache_dir, tmp_path):
     run = tmp_path / "run"
     train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=1), progress=False)

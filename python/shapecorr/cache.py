@@ -338,21 +338,32 @@ def read_descriptors(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, di
         return z["descriptors"], z["descriptor_names"], z["labels"], json.loads(str(z["meta"]))
 
 
+def _patch(z) -> sp.csr_array:
+    """The (V·Nρ·Nθ, V) patch matrix of an open cache file, with int32 indices."""
+    shape = tuple(int(x) for x in z["patch_shape"])
+    if "patch_row_nnz" in z.files:  # format 3
+        indptr = np.zeros(shape[0] + 1, dtype=np.int32)
+        np.cumsum(z["patch_row_nnz"], out=indptr[1:])
+    else:
+        indptr = z["patch_indptr"]
+    indices = z["patch_indices"].astype(np.int32, copy=False)
+    return sp.csr_array((z["patch_data"], indices, indptr), shape=shape)
+
+
+def read_patch(path: Path) -> tuple[sp.csr_array, dict]:
+    """(patch matrix, meta) of a cache file, without reading its descriptors: what a
+    trainer that keeps the operators on disk reads at each step (0.7 s on FAUST at 3 %)."""
+    with np.load(path, allow_pickle=False) as z:
+        return _patch(z), json.loads(str(z["meta"]))
+
+
 def read_sample(path: Path) -> CachedSample:
     """Read a cache file written by :func:`write_atomic` (no pickles are loaded)."""
     with np.load(path, allow_pickle=False) as z:
-        shape = tuple(int(x) for x in z["patch_shape"])
-        if "patch_row_nnz" in z.files:  # format 3
-            indptr = np.zeros(shape[0] + 1, dtype=np.int32)
-            np.cumsum(z["patch_row_nnz"], out=indptr[1:])
-        else:
-            indptr = z["patch_indptr"]
-        indices = z["patch_indices"].astype(np.int32, copy=False)
-        patch = sp.csr_array((z["patch_data"], indices, indptr), shape=shape)
         return CachedSample(
             descriptors=z["descriptors"],
             descriptor_names=z["descriptor_names"],
-            patch=patch,
+            patch=_patch(z),
             labels=z["labels"],
             evals=z["evals"],
             meta=json.loads(str(z["meta"])),

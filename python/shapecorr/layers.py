@@ -488,6 +488,13 @@ class TorchPatchOperator:
         return self.matrix.device
 
     @property
+    def nbytes(self) -> int:
+        """Memory held by M and, once built, Mᵀ (not the spectral form)."""
+        mats = [self.matrix] + ([] if self._matrix_t is None else [self._matrix_t])
+        parts = [t for m in mats for t in (m.crow_indices(), m.col_indices(), m.values())]
+        return sum(t.numel() * t.element_size() for t in parts)
+
+    @property
     def dtype(self) -> torch.dtype:
         return self.matrix.dtype
 

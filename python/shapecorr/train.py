@@ -24,7 +24,8 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -42,14 +43,49 @@ PRECISIONS = ("fp32", "bf16")
 
 @dataclass
 class Shape:
-    """One training or test shape on the device: x (V, D) float32 selected descriptors, the
-    patch operator, labels (V,) int64 (−1 unknown)."""
+    """One training or test shape on the device: x (V, D) float32 selected descriptors,
+    labels (V,) int64 (−1 unknown) and the patch operator, got by :meth:`operator`.
+
+    The operator is held in ``op``, or, for a shape loaded with its operator on disk
+    (``source``, its cache file), read from the file when asked for and dropped again by
+    :meth:`release` (:class:`OperatorBudget` does both).
+    """
 
     name: str
     split: str
     x: torch.Tensor
-    op: TorchPatchOperator
+    op: TorchPatchOperator | None
     labels: torch.Tensor
+    source: Path | None = None
+    _pending: Future | None = field(default=None, repr=False)
+
+    def operator(self) -> TorchPatchOperator:
+        """The patch operator on the shape's device (read from ``source`` if not held)."""
+        if self.op is None:
+            if self.source is None:
+                raise ValueError(f"shape {self.name} has no patch operator")
+            pending, self._pending = self._pending, None
+            op = pending.result() if pending is not None else _read_operator(self.source)
+            self.op = op.to(self.x.device)
+        return self.op
+
+    def prefetch(self, pool: ThreadPoolExecutor) -> None:
+        """Start reading the operator from disk in ``pool`` if it is not held, so that
+        :meth:`operator` finds it read (the reading overlaps the step before)."""
+        if self.op is None and self._pending is None and self.source is not None:
+            self._pending = pool.submit(_read_operator, self.source)
+
+    def release(self) -> None:
+        """Drop the operator if it can be read again from ``source``; else keep it."""
+        if self.source is not None:
+            self.op = None
+
+
+def _read_operator(path: Path) -> TorchPatchOperator:
+    """The patch operator of a cache file, on the CPU."""
+    patch, meta = cache.read_patch(path)
+    config = meta["config"]
+    return TorchPatchOperator.from_scipy(patch, config["n_rho"], config["n_theta"])
 
 
 def cache_files(cache_dir: str | os.PathLike) -> list[Path]:
@@ -83,27 +119,37 @@ def cache_metas(cache_dir: str | os.PathLike) -> list[tuple[Path, dict]]:
 
 
 def load_shapes(
-    cache_dir: str | os.PathLike, blocks: tuple[str, ...], device: torch.device
+    cache_dir: str | os.PathLike,
+    blocks: tuple[str, ...],
+    device: torch.device,
+    operators_on_disk: bool = False,
 ) -> tuple[list[Shape], dict]:
     """Every cached sample as a :class:`Shape` on ``device``, and the cache's common meta
     (n_classes, reference, precompute config, gv range). Samples must agree on those
-    (:func:`cache_metas`)."""
+    (:func:`cache_metas`). With ``operators_on_disk`` no patch operator is read now: each
+    is read from its file when its shape is used (:meth:`Shape.operator`)."""
     metas = cache_metas(cache_dir)
     first = metas[0][1]
     meta = {k: first.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
     meta["precompute"] = first.get("config")
     shapes = []
     for path, file_meta in metas:
-        s = cache.read_sample(path)
-        name = file_meta.get("name", path.stem)
-        x = select_descriptors(s.descriptors, s.descriptor_names, blocks)
+        if operators_on_disk:
+            descriptors, names, labels, _ = cache.read_descriptors(path)
+            op = None
+        else:
+            s = cache.read_sample(path)
+            descriptors, names, labels = s.descriptors, s.descriptor_names, s.labels
+            op = TorchPatchOperator.from_sample(s).to(device)
+        x = select_descriptors(descriptors, names, blocks)
         shapes.append(
             Shape(
-                name=name,
-                split=s.meta.get("split", "train"),
+                name=file_meta.get("name", path.stem),
+                split=file_meta.get("split", "train"),
                 x=torch.as_tensor(np.ascontiguousarray(x)).to(device),
-                op=TorchPatchOperator.from_sample(s).to(device),
-                labels=torch.from_numpy(s.labels).to(device),
+                op=op,
+                labels=torch.from_numpy(labels).to(device),
+                source=path if operators_on_disk else None,
             )
         )
     return shapes, meta
@@ -113,7 +159,11 @@ class OperatorBudget:
     """Keeps the spectral forms of the patch operators (built on first use; 74 MB for a
     FAUST shape at a 1 % radius, 359 MB at 3 %) of as many shapes as fit in ``max_bytes``;
     the others are released after each use and rebuilt when next needed (0.25 and 1.3 s for
-    FAUST on 2 idle cores). 80 FAUST shapes hold 5.9 GB at 1 %, 29 GB at 3 %."""
+    FAUST on 2 idle cores). 80 FAUST shapes hold 5.9 GB at 1 %, 29 GB at 3 %.
+
+    A shape whose operator is on disk (:attr:`Shape.source`) keeps its patch matrix only
+    along with a kept spectral form, and the matrix counts against ``max_bytes`` too; the
+    others drop their whole operator after each use (:meth:`Shape.release`)."""
 
     def __init__(self, max_bytes: float):
         self.max_bytes = float(max_bytes)
@@ -125,11 +175,14 @@ class OperatorBudget:
             return
         spec = shape.op._spectral
         size = 0 if spec is None else spec.nbytes
+        if shape.source is not None:
+            size += shape.op.nbytes
         if self.used + size <= self.max_bytes:
             self.kept.add(id(shape))
             self.used += size
         else:
             shape.op.release_spectral()
+            shape.release()
 
 
 def step_loss(model, shape: Shape, precision: str = "fp32") -> tuple[torch.Tensor, int, int]:
@@ -138,8 +191,9 @@ def step_loss(model, shape: Shape, precision: str = "fp32") -> tuple[torch.Tenso
     ``precision="bf16"`` runs the forward under bf16 autocast (dense products in bfloat16,
     the sparse patch products and the loss in float32); ``"fp32"`` runs it in float32.
     """
+    op = shape.operator()
     with autocast(shape.x.device, precision):
-        logits = model(shape.x, shape.op)
+        logits = model(shape.x, op)
     logits = logits.float()  # the softmax over thousands of classes in float32
     known = shape.labels >= 0
     loss = F.cross_entropy(logits[known], shape.labels[known])
@@ -149,12 +203,18 @@ def step_loss(model, shape: Shape, precision: str = "fp32") -> tuple[torch.Tenso
 
 @torch.no_grad()
 def evaluate_shapes(
-    model, shapes: list[Shape], budget: OperatorBudget | None = None
+    model,
+    shapes: list[Shape],
+    budget: OperatorBudget | None = None,
+    pool: ThreadPoolExecutor | None = None,
 ) -> tuple[float, float]:
-    """(mean loss, accuracy at zero error) over ``shapes``, in eval mode."""
+    """(mean loss, accuracy at zero error) over ``shapes``, in eval mode; operators on disk
+    are read ahead in ``pool`` when given (:meth:`Shape.prefetch`)."""
     model.eval()
     total, correct, count = 0.0, 0, 0
-    for s in shapes:
+    for i, s in enumerate(shapes):
+        if pool is not None and i + 1 < len(shapes):
+            shapes[i + 1].prefetch(pool)
         loss, c, n = step_loss(model, s)
         if budget is not None:
             budget.after_use(s)
@@ -244,6 +304,7 @@ def train(
     after_step: Callable[[int, int], None] | None = None,
     operator_memory: float = 8e9,
     precision: str = "fp32",
+    operators_on_disk: bool = False,
 ) -> list[dict]:
     """Train ``network`` on the cache's training shapes for ``training.epochs`` epochs,
     testing on its test shapes after each epoch; returns the metrics rows.
@@ -254,7 +315,10 @@ def train(
     (:class:`OperatorBudget`). ``precision`` ("fp32" or "bf16", :func:`step_loss`) applies to
     the training steps; the test pass after each epoch always runs in float32. It is a
     run-time choice like ``device``: a resumed run may change it, and each metrics row says
-    which precision its epoch trained in.
+    which precision its epoch trained in. ``operators_on_disk`` keeps only the patch
+    operators within ``operator_memory`` in memory and reads the others from the cache
+    files, each while the step before it runs (:func:`load_shapes`): the same training in
+    less memory (FAUST at 3 %: the patch matrices held are 7.4 GB).
     """
     check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
@@ -263,7 +327,7 @@ def train(
     if world > 1 and dev.type == "cuda":
         dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
         torch.cuda.set_device(dev)
-    shapes, meta = load_shapes(cache_dir, network.descriptors, dev)
+    shapes, meta = load_shapes(cache_dir, network.descriptors, dev, operators_on_disk)
     unlabelled = [s.name for s in shapes if not bool((s.labels >= 0).any())]
     if unlabelled:
         log(f"skipping {len(unlabelled)} shapes without any known label: {unlabelled[:5]}")
@@ -332,6 +396,7 @@ def train(
         )
     board = _tensorboard(run / "tb") if rank == 0 else None
     budget = OperatorBudget(operator_memory)
+    pool = ThreadPoolExecutor(1, "operator-reader") if operators_on_disk else None
     header = {
         "network": asdict(network),
         "train": asdict(training),
@@ -358,6 +423,8 @@ def train(
             leave=False,
         )
         for step, i in enumerate(bar):
+            if pool is not None and step + 1 < len(order):
+                train_set[order[step + 1]].prefetch(pool)
             optimizer.zero_grad(set_to_none=True)
             loss, c, n = step_loss(trained, train_set[i], precision)
             loss.backward()
@@ -378,7 +445,7 @@ def train(
             total, correct, count = float(sums[0]), int(sums[1]), int(sums[2])
         test_loss, test_acc = (np.nan, np.nan)
         if test_set and rank == 0:
-            test_loss, test_acc = evaluate_shapes(model, test_set, budget)
+            test_loss, test_acc = evaluate_shapes(model, test_set, budget, pool)
         row = {
             "epoch": epoch + 1,
             "train_loss": total / max(count, 1),
@@ -409,6 +476,8 @@ def train(
                 for k, v in row.items():
                     if k != "epoch" and isinstance(v, int | float):  # not text columns
                         board.add_scalar(k, v, epoch + 1)
+    if pool is not None:
+        pool.shutdown()
     if rank == 0:
         _save_atomic({**header, "model": model.state_dict(), "metrics": rows}, run / "model.pt")
         if board is not None:
