@@ -344,6 +344,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "(the next row; docs/training.md).",
     ),
     Experiment(
+        "t4.5-full-r3",
+        "4.5",
+        "Our method, patch radius 3 % of the diameter",
+        "train",
+        None,
+        config="tosca",
+        dataset="tosca_mixed_7k",
+        radius=0.03,
+        note="not in the thesis: its radius is 1 %; the thesis's 251-d input",
+    ),
+    Experiment(
         "t4.5-full-shot",
         "4.5",
         "Our method with SHOT (795-d input; the thesis: 251-d)",
