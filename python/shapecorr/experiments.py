@@ -118,6 +118,16 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "0.5 before each GC layer, which Masci et al.'s network does not have, 0.44 % after 6.",
     ),
     Experiment(
+        "t4.1-gcnn3-r3",
+        "4.1",
+        "GCNN3, patch radius 3 % of the diameter",
+        "train",
+        None,
+        config="gcnn3",
+        radius=0.03,
+        note="not in the thesis: its radius is 1 %",
+    ),
+    Experiment(
         "t4.1-full",
         "4.1",
         "Our method (full model)",
