@@ -179,13 +179,14 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         note="not in the thesis: its radius is 1 %",
         why="The thesis's 1 % radius is about 1.4 mean edge lengths on FAUST (454 of 6890 "
         "disks hold only their centre); 3 % gives every disk neighbours (16.8 instead of 4.0 "
-        "operator entries per bin row). Trained 13 of the 100 epochs on 2 CPU cores, spectra "
-        "at unit area: 37.68, 46.39, 51.05, 55.16, 57.62, 59.92, 62.39, 64.39, 65.29, 66.02, "
-        "67.88, 68.69, 69.00 % after epochs 1–13, still rising (test loss 1.05, falling), "
-        "against 35.40 … 52.38 % for the 1 % complete model at unit diameter over epochs "
-        "1–10 (54.89 % after 18) and 61.50 % for the best 1 % model, one GC layer, after 18. "
-        "At unit diameter the same run had 66.46 % after 10 (66.02 at unit area). 900–1100 s "
-        "per epoch, twice the 1 % model's time (docs/training.md).",
+        "operator entries per bin row). Trained 18 of the 100 epochs on 2 CPU cores, spectra "
+        "at unit area, lr ÷ 10 after epoch 15: 69.00 % after 13, 70.06 and 69.95 after 14–15, "
+        "72.38, 72.60 and 72.43 after 16–18 (test loss 0.92), training accuracy 96.6 %; "
+        "1.18 points below the thesis on the standard split, whose test subjects are unseen "
+        "(the thesis split at random: worth 8.4 points to the 1 % model, t4.1-full-random). "
+        "The 1 % complete model had 54.89 % after 18 (unit diameter), the best 1 % model, one "
+        "GC layer, 61.50 %. 845–1279 s per epoch, twice the 1 % model's time "
+        "(docs/training.md).",
     ),
     Experiment(
         "t4.1-full-random",
