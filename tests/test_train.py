@@ -169,6 +169,33 @@ def test_operators_read_from_disk_train_to_the_same_weights(cache_dir, tmp_path,
             assert (r["train_loss"], r["test_accuracy"]) == (h["train_loss"], h["test_accuracy"])
 
 
+def test_a_finished_run_writes_its_model_without_loading_a_shape(cache_dir, tmp_path, monkeypatch):
+    """Resuming a run whose checkpoint holds all its epochs writes model.pt from the
+    checkpoint (as a killed run's last.pt: model.pt deleted) and loads no shape; it still
+    refuses another configuration."""
+    run = tmp_path / "run"
+    two = dataclasses.replace(TRAIN, epochs=2)
+    rows = train.train(cache_dir, run, NET, two, progress=False)
+    expected = _weights(run)
+    (run / "model.pt").unlink()
+
+    def no_loading(*args, **kwargs):
+        raise AssertionError("a finished run loaded its shapes")
+
+    monkeypatch.setattr(train, "load_shapes", no_loading)
+    again = train.train(cache_dir, run, NET, two, progress=False, resume=True)
+    assert [r["train_loss"] for r in again] == [r["train_loss"] for r in rows]
+    written = torch.load(run / "model.pt", weights_only=False)
+    assert written["train"]["epochs"] == 2 and len(written["metrics"]) == 2
+    for k, v in expected.items():
+        assert torch.equal(written["model"][k], v), k
+    model = train.TrainedModel.load(run / "model.pt")
+    assert model.epochs_trained == 2
+    other = dataclasses.replace(NET, gc_widths=(8, 8, 8))
+    with pytest.raises(ValueError, match="different configuration"):
+        train.train(cache_dir, run, other, two, progress=False, resume=True)
+
+
 def test_resume_refuses_another_configuration(cache_dir, tmp_path):
     run = tmp_path / "run"
     train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=1), progress=False)

@@ -129,9 +129,7 @@ def load_shapes(
     (:func:`cache_metas`). With ``operators_on_disk`` no patch operator is read now: each
     is read from its file when its shape is used (:meth:`Shape.operator`)."""
     metas = cache_metas(cache_dir)
-    first = metas[0][1]
-    meta = {k: first.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
-    meta["precompute"] = first.get("config")
+    meta = _common_meta(metas)
     shapes = []
     for path, file_meta in metas:
         if operators_on_disk:
@@ -153,6 +151,14 @@ def load_shapes(
             )
         )
     return shapes, meta
+
+
+def _common_meta(metas: list[tuple[Path, dict]]) -> dict:
+    """The meta a cache's samples share (:func:`cache_metas`), as checkpoints record it."""
+    first = metas[0][1]
+    meta = {k: first.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
+    meta["precompute"] = first.get("config")
+    return meta
 
 
 class OperatorBudget:
@@ -310,7 +316,9 @@ def train(
     testing on its test shapes after each epoch; returns the metrics rows.
 
     ``after_step(epoch, step)`` is called after each optimiser step (tests use it to stop a
-    run part-way). With ``resume``, training continues after the epoch of ``run_dir/last.pt``.
+    run part-way). With ``resume``, training continues after the epoch of ``run_dir/last.pt``;
+    if that holds all the epochs already, ``model.pt`` is written from it without loading any
+    shape (what ``shapecorr experiment`` does to score a run stopped after its last epoch).
     ``operator_memory`` (bytes) bounds the spectral patch operators kept between epochs
     (:class:`OperatorBudget`). ``precision`` ("fp32" or "bf16", :func:`step_loss`) applies to
     the training steps; the test pass after each epoch always runs in float32. It is a
@@ -322,6 +330,12 @@ def train(
     """
     check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
+    last = run / "last.pt"
+    if resume and last.is_file():  # nothing left to train: no shape need be loaded
+        done = _finished(last, network, training, cache_dir, config_text)
+        if done is not None:
+            log(f"{run} has trained its {training.epochs} epochs already")
+            return done
     dev = resolve_device(device)
     rank, world = _distributed(dev)
     if world > 1 and dev.type == "cuda":
@@ -355,29 +369,12 @@ def train(
     )
     rows: list[dict] = []
     start_epoch = 0
-    last = run / "last.pt"
     if resume and last.is_file():
         ckpt = torch.load(last, map_location="cpu", weights_only=False)
-        _upgrade_header(ckpt)
-        trained_with = TrainConfig(**ckpt["train"])
-        if ckpt["network"] != asdict(network) or not _can_continue(
-            trained_with, training, ckpt["epoch"] + 1
-        ):
-            raise ValueError(
-                f"{last} was written by a different configuration; not resuming (only "
-                "epochs, and the learning-rate schedule of epochs not yet trained, may change)"
-            )
-        if "cache" in ckpt and not cache.same_setup(ckpt["cache"], meta, "precompute"):
-            raise ValueError(
-                f"{last} was trained on a cache precomputed with other settings (descriptors, "
-                f"radius, spectral scale or geometry-vector range) than {cache_dir}; not "
-                "resuming: train into a new --out"
-            )
+        ckpt = _resumable(ckpt, last, network, training, meta, cache_dir)
         model.load_state_dict(ckpt["model"])  # copied onto the model's device
         optimizer.load_state_dict(ckpt["optimizer"])
         rows = ckpt["metrics"]
-        for r in rows:  # rows from before the lr column: the rate they were trained at
-            r.setdefault("lr", trained_with.lr_at(r["epoch"] - 1))
         start_epoch = ckpt["epoch"] + 1
         log(f"resuming {run} after epoch {ckpt['epoch'] + 1}")
     elif resume:
@@ -487,6 +484,66 @@ def train(
 
         dist.barrier()
         dist.destroy_process_group()
+    return rows
+
+
+def _resumable(
+    ckpt: dict, last: Path, network: NetworkConfig, training: TrainConfig, meta: dict, cache_dir
+) -> dict:
+    """The checkpoint ``ckpt`` read from ``last``, its metrics rows completed, if a run of
+    ``network`` and ``training`` on a cache with common meta ``meta`` may continue from it;
+    else a ValueError says why not."""
+    _upgrade_header(ckpt)
+    trained_with = TrainConfig(**ckpt["train"])
+    if ckpt["network"] != asdict(network) or not _can_continue(
+        trained_with, training, ckpt["epoch"] + 1
+    ):
+        raise ValueError(
+            f"{last} was written by a different configuration; not resuming (only "
+            "epochs, and the learning-rate schedule of epochs not yet trained, may change)"
+        )
+    if "cache" in ckpt and not cache.same_setup(ckpt["cache"], meta, "precompute"):
+        raise ValueError(
+            f"{last} was trained on a cache precomputed with other settings (descriptors, "
+            f"radius, spectral scale or geometry-vector range) than {cache_dir}; not "
+            "resuming: train into a new --out"
+        )
+    for r in ckpt["metrics"]:  # rows from before the lr column: the rate they were trained at
+        r.setdefault("lr", trained_with.lr_at(r["epoch"] - 1))
+    return ckpt
+
+
+def _finished(
+    last: Path,
+    network: NetworkConfig,
+    training: TrainConfig,
+    cache_dir,
+    config_text: str | None,
+) -> list[dict] | None:
+    """If ``last`` has trained ``training.epochs`` epochs or more (and may be resumed,
+    :func:`_resumable`): write the run's files as the end of training would (config,
+    metrics log, ``model.pt`` with the checkpoint's weights) and return the metrics rows,
+    without loading any shape; else None."""
+    ckpt = torch.load(last, map_location="cpu", weights_only=False)
+    if ckpt["epoch"] + 1 < training.epochs:
+        return None
+    meta = _common_meta(cache_metas(cache_dir))
+    ckpt = _resumable(ckpt, last, network, training, meta, cache_dir)
+    rows = ckpt["metrics"]
+    if int(os.environ.get("RANK", "0")) == 0:
+        run = last.parent
+        if config_text is not None:
+            cache.write_atomic_bytes(run / "config.toml", config_text.encode())
+        cache.write_atomic_csv(run / "metrics.csv", rows)
+        header = {
+            "network": asdict(network),
+            "train": asdict(training),
+            "in_dim": ckpt["in_dim"],
+            "n_classes": ckpt["n_classes"],
+            "cache": meta,
+            "version": CHECKPOINT_VERSION,
+        }
+        _save_atomic({**header, "model": ckpt["model"], "metrics": rows}, run / "model.pt")
     return rows
 
 
