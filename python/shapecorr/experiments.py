@@ -126,6 +126,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         config="gcnn3",
         radius=0.03,
         note="not in the thesis: its radius is 1 %",
+        why="2 epochs, to see whether the wider disk that lifted the complete model (t4.1-full-r3) "
+        "also lifts Masci et al.'s network on the geometry vector alone: it does not, 0.42 and "
+        "1.56 % after epochs 1–2 against 0.63 and 2.05 % at 1 % (unit diameter, t4.1-gcnn3); "
+        "the training loss fell more slowly too (7.87 and 6.26 against 7.73 and 6.40). Its "
+        "gap to the thesis is not the radius. Both epochs ran beside other trainings (3431 "
+        "and 2286 s).",
     ),
     Experiment(
         "t4.1-full",
@@ -364,6 +370,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         radius=0.03,
         note="not in the thesis: its radius is 1 %; the thesis's 251-d input",
+        why="13 of 100 epochs, beside other trainings: level with the 1 % run (t4.5-full) "
+        "through epoch 9 (9.41 against 9.11 %), then ahead while that one levels off: 10.25, "
+        "11.26, 11.39, 13.17 % after epochs 10–13 against 9.22, 9.33, 9.50, 9.59, test loss "
+        "4.37 against 4.93 and still falling, training accuracy 25.2 % (1 %: 21.3). cat2 "
+        "15.10, cat7 9.09, dog6 9.05, horse6 19.43 %. Still 47.65 points below the thesis; "
+        "the wider disk helps the 251-d network, but slowly (docs/training.md).",
     ),
     Experiment(
         "t4.5-full-shot",
