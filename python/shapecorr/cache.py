@@ -352,7 +352,8 @@ def _patch(z) -> sp.csr_array:
 
 def read_patch(path: Path) -> tuple[sp.csr_array, dict]:
     """(patch matrix, meta) of a cache file, without reading its descriptors: what a
-    trainer that keeps the operators on disk reads at each step (0.7 s on FAUST at 3 %)."""
+    trainer that keeps the operators on disk reads at each step (FAUST at 3 %: 74 MB in
+    memory, read in 1.6–2.1 s on a busy 2-core machine)."""
     with np.load(path, allow_pickle=False) as z:
         return _patch(z), json.loads(str(z["meta"]))
 
