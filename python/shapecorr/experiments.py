@@ -370,12 +370,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         radius=0.03,
         note="not in the thesis: its radius is 1 %; the thesis's 251-d input",
-        why="13 of 100 epochs, beside other trainings: level with the 1 % run (t4.5-full) "
-        "through epoch 9 (9.41 against 9.11 %), then ahead while that one levels off: 10.25, "
-        "11.26, 11.39, 13.17 % after epochs 10–13 against 9.22, 9.33, 9.50, 9.59, test loss "
-        "4.37 against 4.93 and still falling, training accuracy 25.2 % (1 %: 21.3). cat2 "
-        "15.10, cat7 9.09, dog6 9.05, horse6 19.43 %. Still 47.65 points below the thesis; "
-        "the wider disk helps the 251-d network, but slowly (docs/training.md).",
+        why="20 of 100 epochs: level with the 1 % run (t4.5-full) through epoch 9 (9.41 against "
+        "9.11 %), then ahead while that one levels off: 13.17 % after 13 (1 %: 9.59) and "
+        "18.22 % after 20 (1 %: 9.82), still rising, test loss 3.98 against 4.85, training "
+        "accuracy 36.9 % (1 %: 27.7). cat2 20.53, cat7 11.00, dog6 16.46, horse6 24.92 %. "
+        "Above the forest on the same 251 dimensions (14.74 %), still 42.60 points below the "
+        "thesis: the wider disk helps the 251-d network, slowly (docs/training.md).",
     ),
     Experiment(
         "t4.5-full-shot",
