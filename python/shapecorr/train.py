@@ -331,11 +331,15 @@ def train(
     check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
     last = run / "last.pt"
-    if resume and last.is_file():  # nothing left to train: no shape need be loaded
-        done = _finished(last, network, training, cache_dir, config_text)
-        if done is not None:
-            log(f"{run} has trained its {training.epochs} epochs already")
-            return done
+    ckpt = (
+        torch.load(last, map_location="cpu", weights_only=False)
+        if resume and last.is_file()
+        else None
+    )
+    if ckpt is not None and ckpt["epoch"] + 1 >= training.epochs:  # no shape need be loaded
+        rows = _finished(ckpt, last, network, training, cache_dir, config_text)
+        log(f"{run} has trained its {training.epochs} epochs already")
+        return rows
     dev = resolve_device(device)
     rank, world = _distributed(dev)
     if world > 1 and dev.type == "cuda":
@@ -369,8 +373,7 @@ def train(
     )
     rows: list[dict] = []
     start_epoch = 0
-    if resume and last.is_file():
-        ckpt = torch.load(last, map_location="cpu", weights_only=False)
+    if ckpt is not None:
         ckpt = _resumable(ckpt, last, network, training, meta, cache_dir)
         model.load_state_dict(ckpt["model"])  # copied onto the model's device
         optimizer.load_state_dict(ckpt["optimizer"])
@@ -514,19 +517,17 @@ def _resumable(
 
 
 def _finished(
+    ckpt: dict,
     last: Path,
     network: NetworkConfig,
     training: TrainConfig,
     cache_dir,
     config_text: str | None,
-) -> list[dict] | None:
-    """If ``last`` has trained ``training.epochs`` epochs or more (and may be resumed,
-    :func:`_resumable`): write the run's files as the end of training would (config,
-    metrics log, ``model.pt`` with the checkpoint's weights) and return the metrics rows,
-    without loading any shape; else None."""
-    ckpt = torch.load(last, map_location="cpu", weights_only=False)
-    if ckpt["epoch"] + 1 < training.epochs:
-        return None
+) -> list[dict]:
+    """For a checkpoint ``ckpt`` (read from ``last``) that has trained ``training.epochs``
+    epochs or more and may be resumed (:func:`_resumable`): write the run's files as the end
+    of training would (config, metrics log, ``model.pt`` with the checkpoint's weights) and
+    return the metrics rows, without loading any shape."""
     meta = _common_meta(cache_metas(cache_dir))
     ckpt = _resumable(ckpt, last, network, training, meta, cache_dir)
     rows = ckpt["metrics"]
