@@ -156,6 +156,76 @@ def test_experiment_rows_and_report(cache_dir, dataset, tmp_path, monkeypatch):
         experiments.run(exp, "docs/results", execute=False)
 
 
+def test_the_thesis_protocol_plans_every_test_set_and_seed(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no caches here: each test set is precomputed once
+    forest_rows = experiments.select("t4.5-forest-x5")[0]
+    cmds = experiments.commands(forest_rows)
+    pre = [c for c in cmds if c[0] == "precompute"]
+    assert [c[1] for c in pre] == ["tosca_mixed_7k"] + [f"tosca_mixed_7k_t{k}" for k in range(2, 6)]
+    runs = [c for c in cmds if c[0] == "baseline"]
+    assert len(runs) == 15
+    assert runs[0][runs[0].index("--out") + 1] == "runs/t4.5-forest-x5/t1-r1"
+    assert "--seed" not in runs[0] and runs[2][-2:] == ["--seed", "2"]
+    assert runs[14][runs[14].index("--cache") + 1] == "cache/tosca_mixed_7k_t5"
+    network_rows = experiments.select("t4.5-full-x5")[0]
+    trains = [c for c in experiments.commands(network_rows, epochs=20) if c[0] == "train"]
+    assert len(trains) == 15
+    assert trains[0][trains[0].index("--out") + 1] == "runs/tosca_mixed_7k-tosca"  # t4.5-full's
+    second = trains[1]
+    assert second[second.index("--out") + 1] == "runs/tosca_mixed_7k-tosca-seed1"
+    assert second[second.index("--seed") + 1] == "1" and second[-2:] == ["--epochs", "20"]
+    assert len(experiments.commands(experiments.select("t4.5-fmap-x5")[0])) == 10
+    with pytest.raises(ValueError, match="no seed"):
+        experiments.Experiment("x", "4.5", "r", "fmap", None, dataset="tosca_mixed_7k", repeats=3)
+    with pytest.raises(ValueError, match="one test set"):
+        experiments.commands(experiments.Experiment("x", "4.1", "r", "forest", None, test_sets=2))
+
+
+def test_a_repeated_row_records_the_mean_of_its_runs(cache_dir, tmp_path, monkeypatch):
+    # 2 test sets × 2 seeds of a small forest, every test set's cache the synthetic one
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "cache").mkdir()
+    for name in ("tosca_mixed_7k", "tosca_mixed_7k_t2"):
+        (tmp_path / "cache" / name).symlink_to(cache_dir)
+    exp = experiments.Experiment(
+        "t4.5-forest-x2",
+        "4.5",
+        "Random forest, repeated",
+        "forest",
+        17.29,
+        dataset="tosca_mixed_7k",
+        options=("--trees", "2", "--jobs", "1"),
+        test_sets=2,
+        repeats=2,
+    )
+    monkeypatch.setattr(experiments, "EXPERIMENTS", (exp,))
+    dest = experiments.run(exp, "docs/results")
+    scored = json.loads((dest / "evaluation.json").read_text())
+    runs = scored["protocol"]["runs"]
+    assert [(r["test_set"], r["repeat"]) for r in runs] == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    for r in runs:  # each run's own scores, as its own evaluation has them
+        own = json.loads(
+            (
+                tmp_path / "runs" / exp.id / f"t{r['test_set']}-r{r['repeat']}" / "evaluation.json"
+            ).read_text()
+        )
+        assert r["accuracy"] == own["sqrt_area"]["pooled"]["accuracy"]
+        assert r["command"] == own["command"]
+    accuracies = [r["accuracy"] for r in runs]
+    assert len(set(accuracies)) > 1  # the seeds draw different forests
+    assert scored["protocol"]["mean_accuracy"] == pytest.approx(np.mean(accuracies))
+    assert len(scored["sqrt_area"]["shapes"]) == 4 * 2
+    assert scored["sqrt_area"]["shapes"][2]["name"].startswith("t1-r2/")
+    record = json.loads((dest / "run.json").read_text())
+    assert len(record["commands"]) == 4 and "--seed 1 " in record["commands"][1]
+    assert (dest / "runs.csv").read_text().count("\n") == 1 + 4
+    result = experiments.load_result(dest)
+    assert result.accuracy == pytest.approx(100 * np.mean(accuracies))
+    text = experiments.report("docs/results")
+    row = next(line for line in text.splitlines() if line.startswith("| Random forest, repeated"))
+    assert f"| {result.accuracy:.2f} |" in row and "mean of 4 runs (2 test sets × 2 seeds)" in row
+
+
 def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # no cache here: the commands start with the precompute
     exp = experiments.Experiment("x", "4.1", "r", "train", None, config="full", radius=0.03)

@@ -85,6 +85,24 @@ def test_tosca_labels_index_dog0_and_are_identity_within_dogs():
 
 
 @needs
+def test_the_five_tosca_test_sets_hold_out_two_cats_a_dog_and_a_horse():
+    assert datasets.test_set_name("tosca_mixed_7k", 1) == "tosca_mixed_7k"
+    assert len(set(datasets.TOSCA_TEST_SETS)) == 5
+    for k, held_out in enumerate(datasets.TOSCA_TEST_SETS, start=1):
+        ds = datasets.by_name(datasets.test_set_name("tosca_mixed", k))
+        test = [s.name for s in ds.split("test")]
+        assert sorted(test) == sorted(held_out) and ds.reference not in test
+        assert [n.rstrip("0123456789") for n in held_out] == ["cat", "cat", "dog", "horse"]
+        assert len(ds.split("train")) == len(ds.samples) - 4
+    assert datasets.by_name("tosca_mixed_7k_t3").name == "tosca_mixed_7k_t3"
+    for bad in [("faust", 2), ("tosca_mixed", 6)]:
+        with pytest.raises(ValueError):
+            datasets.test_set_name(*bad)
+    with pytest.raises(KeyError):
+        datasets.by_name("tosca_mixed_t6")
+
+
+@needs
 def test_tosca_splits_by_name_and_rewound_horses_validate():
     import shapecorr_rs as sc
 

@@ -227,6 +227,29 @@ def test_evaluation_pools_shapes_and_writes_json_csv_png(grid, tmp_path):
     assert img.shape[0] > 200 and img.shape[1] > 200 and img[..., :3].std() > 0.05
 
 
+def test_combined_evaluations_pool_exactly_as_one_evaluation(grid):
+    _, g = grid
+    identity = np.arange(N * N)
+    shift, labels, _ = column_shift()
+    half = np.where(identity < 40, labels, -1)  # a shape with 40 known vertices
+    a = metrics.evaluate({"exact": (identity, identity)}, g)
+    b = metrics.evaluate({"shifted": (shift, labels), "half": (shift, half)}, g)
+    both = metrics.evaluate(
+        {"exact": (identity, identity), "shifted": (shift, labels), "half": (shift, half)}, g
+    )
+    ev = Evaluation.combined({"t1": a, "t2": b})
+    assert ev.names == ("t1/exact", "t2/shifted", "t2/half")
+    np.testing.assert_array_equal(ev.n_known, both.n_known)
+    assert ev.pooled_accuracy == pytest.approx(both.pooled_accuracy)
+    assert ev.pooled_mean_error == pytest.approx(both.pooled_mean_error)
+    np.testing.assert_allclose(ev.pooled_curve, both.pooled_curve)
+    diameter = metrics.evaluate({"exact": (identity, identity)}, g, "diameter")
+    with pytest.raises(ValueError, match="otherwise"):
+        Evaluation.combined({"t1": a, "t2": diameter})
+    with pytest.raises(ValueError, match="empty"):
+        Evaluation.combined({})
+
+
 def test_faust_normalisers(faust_path):
     mesh = sc.load_mesh(faust_path)
     sources = np.arange(0, mesh.n_vertices, 23)  # 300 of 6890: the cheap lower bound

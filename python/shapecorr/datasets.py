@@ -623,6 +623,28 @@ def synthetic(
 
 
 TOSCA_MIXED_TEST = ("cat2", "cat7", "dog6", "horse6")
+# The thesis's Table 4.5 protocol averages "five test sets" of 2 cats, 1 dog and 1 horse each
+# (§4.2.2). The first is TOSCA_MIXED_TEST; the other four were drawn once with
+# ``random.Random(45)`` (two cats of cat0-cat10, one dog other than the reference dog0, one
+# horse) and are fixed here, so that every run scores the same sets.
+TOSCA_TEST_SETS = (
+    TOSCA_MIXED_TEST,
+    ("cat4", "cat6", "dog10", "horse10"),
+    ("cat1", "cat4", "dog7", "horse0"),
+    ("cat1", "cat7", "dog1", "horse5"),
+    ("cat1", "cat4", "dog6", "horse0"),
+)
+
+
+def test_set_name(dataset: str, k: int) -> str:
+    """The name of ``dataset`` (``tosca_mixed`` or ``tosca_mixed_7k``) with test set ``k``
+    of :data:`TOSCA_TEST_SETS` held out (1-based): the dataset itself for set 1, else
+    ``DATASET_tK`` (``tosca_mixed_7k_t3``)."""
+    if dataset not in ("tosca_mixed", "tosca_mixed_7k"):
+        raise ValueError(f"{dataset!r} has one test set; only tosca_mixed(_7k) has five")
+    if not 1 <= k <= len(TOSCA_TEST_SETS):
+        raise ValueError(f"test set {k} of {dataset}: there are 1-{len(TOSCA_TEST_SETS)}")
+    return dataset if k == 1 else f"{dataset}_t{k}"
 
 
 def by_name(name: str) -> Dataset:
@@ -633,8 +655,16 @@ def by_name(name: str) -> Dataset:
     ``tosca_mixed`` (the thesis's Table 4.5 split: 2 cats, 1 dog and 1 horse held out,
     :data:`TOSCA_MIXED_TEST`), ``tosca_horses`` (cats and dogs train, horses test); each of
     the three also as ``…_7k`` (``tosca_mixed_7k``), every shape decimated to about 6890
-    vertices as in the thesis (:func:`resampled`); ``scape``.
+    vertices as in the thesis (:func:`resampled`); ``tosca_mixed_t2`` … ``_t5`` and
+    ``tosca_mixed_7k_t2`` … ``_t5``, the same with the other test sets of
+    :data:`TOSCA_TEST_SETS` held out (:func:`test_set_name`); ``scape``.
     """
+    m = re.fullmatch(r"(tosca_mixed(?:_7k)?)_t(\d+)", name)
+    if m and 2 <= int(m.group(2)) <= len(TOSCA_TEST_SETS):
+        held_out = tosca(test=TOSCA_TEST_SETS[int(m.group(2)) - 1])
+        if m.group(1).endswith("_7k"):
+            return resampled(held_out, name=name)
+        return replace(held_out, name=name)
     readers = {
         "synthetic": synthetic,
         "faust": faust,
@@ -654,5 +684,6 @@ def by_name(name: str) -> Dataset:
         return folder(name)
     raise KeyError(
         f"unknown dataset {name!r}: use synthetic, faust, faust_random, faust_5k, tosca, "
-        "tosca_mixed, tosca_horses, tosca_7k, tosca_mixed_7k, tosca_horses_7k, scape or a folder"
+        "tosca_mixed, tosca_horses, tosca_7k, tosca_mixed_7k, tosca_horses_7k, "
+        "tosca_mixed(_7k)_t2 … _t5, scape or a folder"
     )

@@ -53,6 +53,37 @@ class Experiment:
     options: tuple[str, ...] = ()  # extra arguments of the final command
     why: str = ""  # what we think explains the gap to the thesis, where we have evidence
     radius: float | None = None
+    # The thesis's Table 4.5 protocol: the row is the mean over ``test_sets`` test sets
+    # (datasets.TOSCA_TEST_SETS) × ``repeats`` runs with seeds seed, seed + 1, …
+    test_sets: int = 1
+    repeats: int = 1
+
+    def __post_init__(self):
+        if self.test_sets < 1 or self.repeats < 1:
+            raise ValueError(f"{self.id}: test_sets and repeats must be at least 1")
+        if self.protocol and (self.test_dataset or self.same_as or self.refine):
+            raise ValueError(f"{self.id}: a repeated row scores its own test sets only")
+        if self.repeats > 1 and self.method in ("fmap", "blended"):
+            raise ValueError(f"{self.id}: {self.method} has no seed to repeat with")
+
+    @property
+    def protocol(self) -> bool:
+        """Whether the row averages several runs (test sets × repeats)."""
+        return self.test_sets > 1 or self.repeats > 1
+
+    def units(self) -> list[tuple[int, int]]:
+        """(test set, repeat), both from 1, of every run behind the row."""
+        return [(k, r) for k in range(1, self.test_sets + 1) for r in range(1, self.repeats + 1)]
+
+    def unit_out(self, k: int, r: int) -> str:
+        """Where run (test set k, repeat r) is scored: ``runs/ID``, or ``runs/ID/tK-rR``."""
+        return f"runs/{self.id}/t{k}-r{r}" if self.protocol else f"runs/{self.id}"
+
+    def unit_dataset(self, k: int) -> str:
+        """The dataset with test set k held out (:func:`shapecorr.datasets.test_set_name`)."""
+        from shapecorr.datasets import test_set_name
+
+        return self.dataset if k == 1 else test_set_name(self.dataset, k)
 
     @property
     def scored_on(self) -> str:
@@ -311,6 +342,16 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "thesis averaged 5 test sets × 3 repeats.",
     ),
     Experiment(
+        "t4.5-fmap-x5",
+        "4.5",
+        "Functional map, the thesis's protocol",
+        "fmap",
+        30.22,
+        dataset="tosca_mixed_7k",
+        note="5 test sets, averaged; it has no seed to repeat",
+        test_sets=5,
+    ),
+    Experiment(
         "t4.5-forest",
         "4.5",
         "Random forest",
@@ -322,6 +363,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "the thesis averaged 5 test sets × 3 repeats. 43.29 % on spectra at unit diameter.",
     ),
     Experiment(
+        "t4.5-forest-x5",
+        "4.5",
+        "Random forest, the thesis's protocol",
+        "forest",
+        17.29,
+        dataset="tosca_mixed_7k",
+        note="5 test sets × 3 seeds, averaged",
+        test_sets=5,
+        repeats=3,
+    ),
+    Experiment(
         "t4.5-forest-251",
         "4.5",
         "Random forest on the networks' 251-d input (geometry vector + HKS)",
@@ -330,6 +382,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         note="not in the thesis: what the 251-d descriptors alone tell apart",
         options=("--descriptors", "gv", "hks"),
+    ),
+    Experiment(
+        "t4.5-forest-251-x5",
+        "4.5",
+        "Random forest on the 251-d input, the thesis's protocol",
+        "forest",
+        None,
+        dataset="tosca_mixed_7k",
+        note="not in the thesis; 5 test sets × 3 seeds, averaged",
+        options=("--descriptors", "gv", "hks"),
+        test_sets=5,
+        repeats=3,
     ),
     Experiment(
         "t4.5-gcnn3",
@@ -359,6 +423,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "(t4.5-forest-251), so the network learns less than these descriptors hold, and they "
         "hold far less than 60.82 %; with SHOT in the input the network passes the forest "
         "(the next row; docs/training.md).",
+    ),
+    Experiment(
+        "t4.5-full-x5",
+        "4.5",
+        "Our method, the thesis's protocol",
+        "train",
+        60.82,
+        config="tosca",
+        dataset="tosca_mixed_7k",
+        note="5 test sets × 3 seeds, averaged",
+        test_sets=5,
+        repeats=3,
     ),
     Experiment(
         "t4.5-full-r3",
@@ -476,12 +552,43 @@ def _configured_epochs(config: str) -> int:
     return network.load_config(_config_path(config))[1].epochs
 
 
+def _configured_seed(config: str) -> int:
+    from shapecorr import network
+    from shapecorr.cli import _config_path
+
+    return network.load_config(_config_path(config))[1].seed
+
+
 def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[list[str]]:
     """The ``shapecorr`` command lines an experiment runs, in order: precompute (only into
-    an empty cache folder), then train + evaluate or the baseline."""
-    cmds, train_cache = [], f"cache/{exp.cache_name(exp.dataset)}"
+    an empty cache folder), then train + evaluate or the baseline; for a repeated row
+    (:attr:`Experiment.protocol`) that chain for every test set and seed."""
+    return [cmd for _, chain in plan(exp, epochs, jobs) for cmd in chain]
+
+
+def plan(
+    exp: Experiment, epochs: int | None = None, jobs: int = 2
+) -> list[tuple[tuple[int, int], list[list[str]]]]:
+    """The command chain of every run behind the row, by (test set, repeat): the second
+    repeat of a test set trains with the config's seed + 1 into a run folder of its own
+    (``runs/CACHE-CONFIG-seed1``), and so on; a cache is precomputed once."""
+    planned, caches = [], set()
+    for k, r in exp.units():
+        chain = _chain(exp, exp.unit_dataset(k), r - 1, exp.unit_out(k, r), epochs, jobs)
+        chain = [c for c in chain if c[0] != "precompute" or c[c.index("--out") + 1] not in caches]
+        caches.update(c[c.index("--out") + 1] for c in chain if c[0] == "precompute")
+        planned.append(((k, r), chain))
+    return planned
+
+
+def _chain(
+    exp: Experiment, dataset: str, repeat: int, out: str, epochs: int | None, jobs: int
+) -> list[list[str]]:
+    """One run's commands: ``dataset`` precomputed if its cache is empty, trained with seed
+    offset ``repeat`` (or the baseline drawn with seed ``repeat``), scored into ``out``."""
+    cmds, train_cache = [], f"cache/{exp.cache_name(dataset)}"
     if not _has_samples(train_cache):
-        cmds.append(exp.precompute(exp.dataset, jobs))
+        cmds.append(exp.precompute(dataset, jobs))
     test_cache = train_cache
     if exp.test_dataset:
         test_cache = f"cache/{exp.cache_name(exp.test_dataset)}"
@@ -492,11 +599,12 @@ def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[
                 + ["--gv-range-from", train_cache]
                 + ([] if scale is None else ["--spectral-scale", scale])
             )
-    out = f"runs/{exp.id}"
     if exp.method == "train":
         # shared by rows that train the same model
-        run = f"runs/{exp.cache_name(exp.dataset)}-{exp.config}"
+        run = _run_folder(exp, dataset, repeat)
         train = ["train", "--cache", train_cache, "--config", exp.config, "--out", run, "--resume"]
+        if repeat:
+            train += ["--seed", str(_configured_seed(exp.config) + repeat)]
         cmds.append(train + ([] if epochs is None else ["--epochs", str(epochs)]))
         evaluate = ["evaluate", "--model", f"{run}/model.pt", "--cache", test_cache, "--out", out]
         cmds.append(evaluate + (["--refine"] if exp.refine else []))
@@ -504,8 +612,16 @@ def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[
         baseline = ["baseline", exp.method, "--cache", test_cache, "--out", out]
         if exp.method == "forest" and test_cache != train_cache:
             baseline += ["--train-cache", train_cache]
+        if repeat:
+            baseline += ["--seed", str(repeat)]
         cmds.append(baseline + list(exp.options))
     return cmds
+
+
+def _run_folder(exp: Experiment, dataset: str, repeat: int = 0) -> str:
+    """The training run of ``dataset`` for this row: ``runs/CACHE-CONFIG``, shared by rows
+    that train the same model, and ``…-seedN`` for the Nth repeat."""
+    return f"runs/{exp.cache_name(dataset)}-{exp.config}" + (f"-seed{repeat}" if repeat else "")
 
 
 def _spectral_scale(cache_dir: str) -> str | None:
@@ -536,20 +652,23 @@ def run(
     this experiment stands for."""
     from shapecorr.cli import main
 
-    planned = commands(exp, epochs)
+    planned = plan(exp, epochs)
     done = []
     t0 = time.time()
     if execute:
-        for cmd in planned:
+        for cmd in (cmd for _, chain in planned for cmd in chain):
             code = main(cmd)
             if code:
                 raise RuntimeError(f"`shapecorr {' '.join(cmd)}` failed with exit code {code}")
             done.append("shapecorr " + " ".join(cmd))
-    evaluation = Path(f"runs/{exp.id}") / "evaluation.json"
-    if not evaluation.is_file():
-        raise FileNotFoundError(f"{evaluation} is missing: run the experiment first")
-    scored = json.loads(evaluation.read_text())
-    _check_matches(exp, scored, planned[-1])
+    units = {}
+    for (k, r), chain in planned:
+        evaluation = Path(exp.unit_out(k, r)) / "evaluation.json"
+        if not evaluation.is_file():
+            raise FileNotFoundError(f"{evaluation} is missing: run the experiment first")
+        units[(k, r)] = json.loads(evaluation.read_text())
+        _check_matches(exp, units[(k, r)], chain[-1], evaluation.parent)
+    scored = _combine(exp, units) if exp.protocol else units[(1, 1)]
     dest = Path(results) / exp.id
     dest.mkdir(parents=True, exist_ok=True)
     for f in Path(f"runs/{exp.id}").iterdir():
@@ -566,22 +685,98 @@ def run(
         "finished": scored.get("finished", time.strftime("%Y-%m-%d %H:%M:%S") if execute else None),
     }
     if exp.method == "train":
-        metrics_csv = Path(f"runs/{exp.cache_name(exp.dataset)}-{exp.config}/metrics.csv")
-        rows = _metrics_rows(metrics_csv)
-        trained = scored.get("epochs_trained", len(rows) if execute else None)
-        if trained is None:
-            raise ValueError(f"{evaluation} does not say how many epochs the model had")
-        rows = rows[:trained]  # the model that was scored, not later epochs
-        cache.write_atomic_csv(dest / "metrics.csv", rows)
-        record["epochs_run"] = trained
+        trained, seconds = [], 0.0
+        for (k, r), unit in units.items():
+            run_dir = Path(_run_folder(exp, exp.unit_dataset(k), r - 1))
+            rows = _metrics_rows(run_dir / "metrics.csv")
+            n = unit.get("epochs_trained", len(rows) if execute else None)
+            if n is None:
+                raise ValueError(f"{exp.unit_out(k, r)} does not say how many epochs it had")
+            rows = rows[:n]  # the model that was scored, not later epochs
+            name = f"metrics_t{k}-r{r}.csv" if exp.protocol else "metrics.csv"
+            cache.write_atomic_csv(dest / name, rows)
+            trained.append(n)
+            seconds += sum(float(row["seconds"]) for row in rows)
+        record["epochs_run"] = min(trained)
         record["epochs_configured"] = _configured_epochs(exp.config)
-        record["training_seconds"] = round(sum(float(r["seconds"]) for r in rows), 1)
+        record["training_seconds"] = round(seconds, 1)
     cache.write_atomic_bytes(dest / "run.json", json.dumps(record, indent=1).encode())
     return dest
 
 
-def _check_matches(exp: Experiment, scored: dict, final: list[str]) -> None:
-    """Refuse to record an evaluation that is not this experiment's."""
+def _combine(exp: Experiment, units: dict[tuple[int, int], dict]) -> dict:
+    """The evaluations of a repeated row's runs as one ``runs/ID/evaluation.json``: every
+    test shape of every run (named ``tK-rR/shape``) pooled together, and under
+    ``protocol.runs`` each run's own pooled scores; the row's number is their mean, as the
+    thesis averages its 5 test sets × 3 repeats. Also writes the pooled curves (CSV, PNG)."""
+    out = Path(f"runs/{exp.id}")
+    first = next(iter(units.values()))
+    scales = {u.get("spectral_scale", "diameter") for u in units.values()}
+    if len(scales) != 1:
+        raise ValueError(f"{exp.id}: its runs mix spectral scales {sorted(scales)}")
+    runs, combined = [], {}
+    for (k, r), unit in units.items():
+        ev = metrics.Evaluation.from_json(json.dumps(unit["sqrt_area"]))
+        runs.append(
+            {
+                "test_set": k,
+                "repeat": r,
+                "test": list(ev.names),
+                "accuracy": ev.pooled_accuracy,
+                "within_005": float(np.interp(0.05, ev.thresholds, ev.pooled_curve)),
+                "mean_error": metrics._finite_or_none(ev.pooled_mean_error),
+                "epochs_trained": unit.get("epochs_trained"),
+                "command": unit.get("command"),
+                "commit": unit.get("commit"),
+                "seconds": unit.get("seconds"),
+            }
+        )
+    for normaliser in ("sqrt_area", "diameter"):
+        evs = {
+            f"t{k}-r{r}": metrics.Evaluation.from_json(json.dumps(u[normaliser]))
+            for (k, r), u in units.items()
+            if normaliser in u
+        }
+        if len(evs) == len(units):
+            combined[normaliser] = metrics.Evaluation.combined(evs)
+    accuracies = np.array([run["accuracy"] for run in runs])
+    commits = sorted({str(u.get("commit")) for u in units.values()})
+    seconds = [u["seconds"] for u in units.values() if u.get("seconds") is not None]
+    scored = {key: first[key] for key in ("method", "baseline", "model", "split") if key in first}
+    scored |= {
+        "cache": first.get("cache"),
+        "spectral_scale": scales.pop(),
+        "protocol": {
+            "test_sets": exp.test_sets,
+            "repeats": exp.repeats,
+            "mean_accuracy": float(accuracies.mean()),
+            "sd_accuracy": float(accuracies.std(ddof=1)) if len(runs) > 1 else 0.0,
+            "runs": runs,
+        },
+        "seconds": round(sum(seconds), 1) if seconds else None,
+        "machine": first.get("machine"),
+        "commit": commits[0] if len(commits) == 1 else ", ".join(commits),
+        "finished": max(str(u.get("finished")) for u in units.values()),
+    }
+    if exp.method == "train":
+        scored["epochs_trained"] = min(u.get("epochs_trained") or 0 for u in units.values())
+    for normaliser, ev in combined.items():
+        scored[normaliser] = ev.to_dict()
+        ev.to_csv(out / f"curve_{normaliser}.csv")
+        metrics.plot_curves({exp.row: ev}, out / f"curve_{normaliser}.png", title=exp.id)
+    cache.write_atomic_csv(
+        out / "runs.csv",
+        [
+            {key: run[key] for key in run if key != "test"} | {"test": " ".join(run["test"])}
+            for run in runs
+        ],
+    )
+    cache.write_atomic_bytes(out / "evaluation.json", json.dumps(scored, indent=1).encode())
+    return scored
+
+
+def _check_matches(exp: Experiment, scored: dict, final: list[str], where: Path) -> None:
+    """Refuse to record an evaluation (in folder ``where``) that is not this experiment's."""
     cache_dir = final[final.index("--cache") + 1]
     problems = []
     if Path(scored.get("cache", "")) != Path(cache_dir):
@@ -594,7 +789,7 @@ def _check_matches(exp: Experiment, scored: dict, final: list[str]) -> None:
     elif scored.get("baseline") != exp.method:
         problems.append(f"it is {scored.get('baseline') or 'a network'}'s, not {exp.method}'s")
     if problems:
-        raise ValueError(f"runs/{exp.id}/evaluation.json is not {exp.id}'s: " + "; ".join(problems))
+        raise ValueError(f"{where}/evaluation.json is not {exp.id}'s: " + "; ".join(problems))
 
 
 def _metrics_rows(path: Path) -> list[dict]:
@@ -612,6 +807,7 @@ class Result:
     evaluation: metrics.Evaluation
     run: dict
     spectral_scale: str  # of the scored cache; records before format 4 are all "diameter"
+    protocol: dict | None = None  # a repeated row's runs (see _combine); accuracy: their mean
 
 
 def load_result(folder: Path) -> Result | None:
@@ -624,19 +820,26 @@ def load_result(folder: Path) -> Result | None:
     record = json.loads(run_json.read_text()) if run_json.is_file() else {}
     within = float(np.interp(0.05, ev.thresholds, ev.pooled_curve))
     scale = scored.get("spectral_scale", "diameter")
-    return Result(100 * ev.pooled_accuracy, 100 * within, ev.pooled_mean_error, ev, record, scale)
+    protocol = scored.get("protocol")
+    accuracy = protocol["mean_accuracy"] if protocol else ev.pooled_accuracy
+    return Result(100 * accuracy, 100 * within, ev.pooled_mean_error, ev, record, scale, protocol)
 
 
 def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
     if r is None:
         return "not run yet: `shapecorr experiment " + (exp.same_as or exp.id) + "`"
     bits = []
+    if r.protocol:
+        runs = [100 * run["accuracy"] for run in r.protocol["runs"]]
+        what = f"{r.protocol['test_sets']} test sets × {r.protocol['repeats']} seeds"
+        bits.append(
+            f"mean of {len(runs)} runs ({what}), {min(runs):.2f}–{max(runs):.2f} %, "
+            f"sd {100 * r.protocol['sd_accuracy']:.2f}"
+        )
     if exp.method == "train":
-        from shapecorr import network
-        from shapecorr.cli import _config_path
-
-        seed = network.load_config(_config_path(exp.config))[1].seed
-        bits.append(f"config `{exp.config}`, seed {seed}")
+        seed = _configured_seed(exp.config)
+        seeds = f"seeds {seed}–{seed + exp.repeats - 1}" if exp.repeats > 1 else f"seed {seed}"
+        bits.append(f"config `{exp.config}`, {seeds}")
     if "epochs_run" in r.run:
         short = r.run["epochs_run"] < r.run.get("epochs_configured", 0)
         bits.append(

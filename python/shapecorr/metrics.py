@@ -376,6 +376,38 @@ class Evaluation:
             pooled_curve=np.array(d["pooled"]["curve"], dtype=np.float64),
         )
 
+    @classmethod
+    def combined(cls, evaluations: Mapping[str, Evaluation]) -> Evaluation:
+        """Several evaluations as one: each one's shapes, named ``KEY/shape``, pooled
+        together exactly as :func:`evaluate` pools (weighted by known vertices). All must
+        share normaliser, symmetry and thresholds."""
+        if not evaluations:
+            raise ValueError("evaluations is empty: nothing to combine")
+        evs = list(evaluations.values())
+        first = evs[0]
+        for key, ev in evaluations.items():
+            same = ev.normaliser == first.normaliser and ev.symmetric == first.symmetric
+            if not same or not np.array_equal(ev.thresholds, first.thresholds):
+                raise ValueError(f"evaluation {key!r} was scored otherwise than the first")
+        n = np.concatenate([ev.n_known for ev in evs])
+        accuracy = np.concatenate([ev.accuracy for ev in evs])
+        mean = np.concatenate([ev.mean_error for ev in evs])
+        curves = np.concatenate([ev.curves for ev in evs])
+        w = n / n.sum()
+        return cls(
+            normaliser=first.normaliser,
+            symmetric=first.symmetric,
+            thresholds=first.thresholds.copy(),
+            names=tuple(f"{k}/{name}" for k, ev in evaluations.items() for name in ev.names),
+            n_known=n,
+            accuracy=accuracy,
+            mean_error=mean,
+            curves=curves,
+            pooled_accuracy=float(w @ accuracy),
+            pooled_mean_error=float(w @ mean) if np.all(np.isfinite(mean)) else np.inf,
+            pooled_curve=w @ curves,
+        )
+
     def to_csv(self, path: str | Path | None = None) -> str:
         """The curves as CSV text, one row per threshold: ``threshold,pooled,<shape>...``
         (fractions in [0, 1]); also written atomically to ``path`` if given."""
