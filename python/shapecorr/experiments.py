@@ -370,6 +370,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         17.29,
         dataset="tosca_mixed_7k",
         note="5 test sets × 3 seeds, averaged",
+        why="The test set moves it more than the seed: the five test sets average 39.8–47.9 %, "
+        "the three seeds of one set are at most 1.5 points apart. The first test set, the "
+        "one the single-split rows use, is the easiest of the five (47.9 %).",
         test_sets=5,
         repeats=3,
     ),
@@ -391,6 +394,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         None,
         dataset="tosca_mixed_7k",
         note="not in the thesis; 5 test sets × 3 seeds, averaged",
+        why="The five test sets average 9.1–14.9 %; the first, the single-split rows', is "
+        "again the easiest, so the single-split 251-d rows are likely a little optimistic.",
         options=("--descriptors", "gv", "hks"),
         test_sets=5,
         repeats=3,
