@@ -451,12 +451,14 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         radius=0.03,
         note="not in the thesis: its radius is 1 %; the thesis's 251-d input",
-        why="20 of 100 epochs: level with the 1 % run (t4.5-full) through epoch 9 (9.41 against "
-        "9.11 %), then ahead while that one levels off: 13.17 % after 13 (1 %: 9.59) and "
-        "18.22 % after 20 (1 %: 9.82), still rising, test loss 3.98 against 4.85, training "
-        "accuracy 36.9 % (1 %: 27.7). cat2 20.53, cat7 11.00, dog6 16.46, horse6 24.92 %. "
-        "Above the forest on the same 251 dimensions (14.74 %), still 42.60 points below the "
-        "thesis: the wider disk helps the 251-d network, slowly (docs/training.md).",
+        why="38 of 100 epochs: level with the 1 % run (t4.5-full) through epoch 9, then ahead "
+        "while that one levels off near 9.8 %: 19.40 % after 20, 25.01 after 30, 27.92 after 38 "
+        "(peak 28.24 after 37), gaining about 0.35 points an epoch over epochs 31-38 at lr "
+        "1e-3; test loss 3.39, training accuracy 54.6 %. cat2 29.42, cat7 16.17, dog6 30.18, "
+        "horse6 35.90 %. Far above the forest on the same 251 dimensions (14.74 %), still "
+        "32.90 points below the thesis: the wider disk helps the 251-d network, slowly. "
+        "Retrained on an AMD EPYC machine; the first run (Intel, 2026-12-15) had 18.22 % after "
+        "20 (docs/training.md).",
     ),
     Experiment(
         "t4.5-full-shot",
