@@ -659,12 +659,6 @@ def by_name(name: str) -> Dataset:
     ``tosca_mixed_7k_t2`` … ``_t5``, the same with the other test sets of
     :data:`TOSCA_TEST_SETS` held out (:func:`test_set_name`); ``scape``.
     """
-    m = re.fullmatch(r"(tosca_mixed(?:_7k)?)_t(\d+)", name)
-    if m and 2 <= int(m.group(2)) <= len(TOSCA_TEST_SETS):
-        held_out = tosca(test=TOSCA_TEST_SETS[int(m.group(2)) - 1])
-        if m.group(1).endswith("_7k"):
-            return resampled(held_out, name=name)
-        return replace(held_out, name=name)
     readers = {
         "synthetic": synthetic,
         "faust": faust,
@@ -678,6 +672,13 @@ def by_name(name: str) -> Dataset:
         "tosca_horses_7k": lambda: resampled(tosca(test=("horse",)), name="tosca_horses_7k"),
         "scape": scape,
     }
+    for k, test in enumerate(TOSCA_TEST_SETS[1:], start=2):
+        readers[f"tosca_mixed_t{k}"] = functools.partial(
+            lambda test, n: replace(tosca(test=test), name=n), test, f"tosca_mixed_t{k}"
+        )
+        readers[f"tosca_mixed_7k_t{k}"] = functools.partial(
+            lambda test, n: resampled(tosca(test=test), name=n), test, f"tosca_mixed_7k_t{k}"
+        )
     if name in readers:
         return readers[name]()
     if Path(name).is_dir():

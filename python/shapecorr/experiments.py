@@ -581,21 +581,27 @@ def plan(
     (``runs/CACHE-CONFIG-seed1``), and so on; a cache is precomputed once."""
     planned, caches = [], set()
     for k, r in exp.units():
-        chain = _chain(exp, exp.unit_dataset(k), r - 1, exp.unit_out(k, r), epochs, jobs)
-        chain = [c for c in chain if c[0] != "precompute" or c[c.index("--out") + 1] not in caches]
-        caches.update(c[c.index("--out") + 1] for c in chain if c[0] == "precompute")
+        chain = _chain(exp, exp.unit_dataset(k), r - 1, exp.unit_out(k, r), epochs, jobs, caches)
         planned.append(((k, r), chain))
     return planned
 
 
 def _chain(
-    exp: Experiment, dataset: str, repeat: int, out: str, epochs: int | None, jobs: int
+    exp: Experiment,
+    dataset: str,
+    repeat: int,
+    out: str,
+    epochs: int | None,
+    jobs: int,
+    planned: set[str],
 ) -> list[list[str]]:
-    """One run's commands: ``dataset`` precomputed if its cache is empty, trained with seed
-    offset ``repeat`` (or the baseline drawn with seed ``repeat``), scored into ``out``."""
+    """One run's commands: ``dataset`` precomputed if its cache is empty and not in
+    ``planned`` (the caches earlier chains precompute; this one's are added), trained with
+    seed offset ``repeat`` (or the baseline drawn with seed ``repeat``), scored into ``out``."""
     cmds, train_cache = [], f"cache/{exp.cache_name(dataset)}"
-    if not _has_samples(train_cache):
+    if not _has_samples(train_cache) and train_cache not in planned:
         cmds.append(exp.precompute(dataset, jobs))
+        planned.add(train_cache)
     test_cache = train_cache
     if exp.test_dataset:
         test_cache = f"cache/{exp.cache_name(exp.test_dataset)}"
@@ -721,16 +727,28 @@ def _combine(exp: Experiment, units: dict[tuple[int, int], dict]) -> dict:
     scales = {u.get("spectral_scale", "diameter") for u in units.values()}
     if len(scales) != 1:
         raise ValueError(f"{exp.id}: its runs mix spectral scales {sorted(scales)}")
-    runs, combined = [], {}
-    for (k, r), unit in units.items():
-        ev = metrics.Evaluation.from_json(json.dumps(unit["sqrt_area"]))
+    evaluations = {
+        normaliser: {
+            (k, r): metrics.Evaluation.from_json(json.dumps(u[normaliser]))
+            for (k, r), u in units.items()
+        }
+        for normaliser in ("sqrt_area", "diameter")
+        if all(normaliser in u for u in units.values())
+    }
+    combined = {
+        normaliser: metrics.Evaluation.combined({f"t{k}-r{r}": ev for (k, r), ev in evs.items()})
+        for normaliser, evs in evaluations.items()
+    }
+    runs = []
+    for (k, r), ev in evaluations["sqrt_area"].items():
+        unit = units[(k, r)]
         runs.append(
             {
                 "test_set": k,
                 "repeat": r,
                 "test": list(ev.names),
                 "accuracy": ev.pooled_accuracy,
-                "within_005": float(np.interp(0.05, ev.thresholds, ev.pooled_curve)),
+                "within_005": _within_005(ev),
                 "mean_error": metrics._finite_or_none(ev.pooled_mean_error),
                 "epochs_trained": unit.get("epochs_trained"),
                 "command": unit.get("command"),
@@ -738,14 +756,6 @@ def _combine(exp: Experiment, units: dict[tuple[int, int], dict]) -> dict:
                 "seconds": unit.get("seconds"),
             }
         )
-    for normaliser in ("sqrt_area", "diameter"):
-        evs = {
-            f"t{k}-r{r}": metrics.Evaluation.from_json(json.dumps(u[normaliser]))
-            for (k, r), u in units.items()
-            if normaliser in u
-        }
-        if len(evs) == len(units):
-            combined[normaliser] = metrics.Evaluation.combined(evs)
     accuracies = np.array([run["accuracy"] for run in runs])
     commits = sorted({str(u.get("commit")) for u in units.values()})
     seconds = [u["seconds"] for u in units.values() if u.get("seconds") is not None]
@@ -817,6 +827,11 @@ class Result:
     protocol: dict | None = None  # a repeated row's runs (see _combine); accuracy: their mean
 
 
+def _within_005(ev: metrics.Evaluation) -> float:
+    """The fraction of an evaluation's pooled correspondences within 0.05 (its normaliser)."""
+    return float(np.interp(0.05, ev.thresholds, ev.pooled_curve))
+
+
 def load_result(folder: Path) -> Result | None:
     path = folder / "evaluation.json"
     if not path.is_file():
@@ -825,7 +840,7 @@ def load_result(folder: Path) -> Result | None:
     ev = metrics.Evaluation.from_json(json.dumps(scored["sqrt_area"]))
     run_json = folder / "run.json"
     record = json.loads(run_json.read_text()) if run_json.is_file() else {}
-    within = float(np.interp(0.05, ev.thresholds, ev.pooled_curve))
+    within = _within_005(ev)
     scale = scored.get("spectral_scale", "diameter")
     protocol = scored.get("protocol")
     accuracy = protocol["mean_accuracy"] if protocol else ev.pooled_accuracy
