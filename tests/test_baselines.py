@@ -22,6 +22,7 @@ from shapecorr import (  # noqa: E402
     fmaps,
     forest,
     metrics,
+    report,
 )
 
 N_VERTICES = 1000
@@ -143,7 +144,7 @@ def test_experiment_rows_and_report(cache_dir, dataset, tmp_path, monkeypatch):
     run = json.loads((dest / "run.json").read_text())
     assert run["recorded_after_the_run"] and run["commands"] == [by_hand]
     assert run["machine"]["cores"] >= 1 and run["seconds"] > 0
-    text = experiments.report("docs/results")
+    text = report.write("docs/results")
     row = next(line for line in text.splitlines() if line.startswith("| Functional map"))
     ours = json.loads((dest / "evaluation.json").read_text())["sqrt_area"]["pooled"]["accuracy"]
     assert f"| 31.23 | {100 * ours:.2f} |" in row
@@ -219,9 +220,9 @@ def test_a_repeated_row_records_the_mean_of_its_runs(cache_dir, tmp_path, monkey
     record = json.loads((dest / "run.json").read_text())
     assert len(record["commands"]) == 4 and "--seed 1 " in record["commands"][1]
     assert (dest / "runs.csv").read_text().count("\n") == 1 + 4
-    result = experiments.load_result(dest)
+    result = report.load_result(dest)
     assert result.accuracy == pytest.approx(100 * np.mean(accuracies))
-    text = experiments.report("docs/results")
+    text = report.write("docs/results")
     row = next(line for line in text.splitlines() if line.startswith("| Random forest, repeated"))
     assert f"| {result.accuracy:.2f} |" in row and "mean of 4 runs (2 test sets × 2 seeds)" in row
 
@@ -265,16 +266,16 @@ def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epo
     no_md = experiments.select("t4.2-no-md")[0]
 
     def result(epochs):
-        return experiments.Result(35.0, 80.0, 0.1, None, {"epochs_run": epochs}, "area")
+        return report.Result(35.0, 80.0, 0.1, None, {"epochs_run": epochs}, "area")
 
-    complete_log = experiments._complete_model_log(tmp_path)
-    note = experiments._complete_model_at_same_epochs(no_md, result(2), complete_log)
+    complete_log = report._complete_model_log(tmp_path)
+    note = report._complete_model_at_same_epochs(no_md, result(2), complete_log)
     assert "after the same 2 epochs the complete model had 40.00 %" in note
     assert "-5.00 points" in note
     # Not for a row trained as long as the complete model's log, nor for the complete model.
-    assert experiments._complete_model_at_same_epochs(no_md, result(3), complete_log) == ""
+    assert report._complete_model_at_same_epochs(no_md, result(3), complete_log) == ""
     complete = experiments.select("t4.1-full")[0]
-    assert experiments._complete_model_at_same_epochs(complete, result(2), complete_log) == ""
+    assert report._complete_model_at_same_epochs(complete, result(2), complete_log) == ""
     # Nor before the complete model is recorded.
-    assert experiments._complete_model_log(tmp_path / "none") is None
-    assert experiments._complete_model_at_same_epochs(no_md, result(2), None) == ""
+    assert report._complete_model_log(tmp_path / "none") is None
+    assert report._complete_model_at_same_epochs(no_md, result(2), None) == ""

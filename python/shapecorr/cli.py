@@ -273,9 +273,9 @@ def experiment_command(ns: argparse.Namespace) -> int:
 
 
 def report_command(ns: argparse.Namespace) -> int:
-    from shapecorr import experiments
+    from shapecorr import report
 
-    experiments.report(ns.results, ns.out)
+    report.write(ns.results, ns.out)
     out = ns.out or Path(ns.results).parent / "results.md"
     print(f"report: {out}")
     return 0

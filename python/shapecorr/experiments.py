@@ -1,5 +1,4 @@
-"""The thesis's experiments (its Tables 4.1–4.5 and the remeshing test) as named runs, and
-``shapecorr report``, which sets our numbers beside the thesis's.
+"""The thesis's experiments (its Tables 4.1–4.5 and the remeshing test) as named runs.
 
 Every experiment is a short chain of the same commands a user types (``precompute``,
 ``train``, ``evaluate``, ``baseline``), run by ``shapecorr experiment ID`` (or a whole
@@ -7,7 +6,8 @@ table, ``shapecorr experiment 4.2``). Its record lands in ``docs/results/ID/``:
 ``evaluation.json`` (the scores, from ``evaluate`` or ``baseline``), the curves, the
 training ``metrics.csv`` for learned methods and ``run.json`` (the commands, the epochs run
 against the epochs configured, wall time, machine, git commit). ``shapecorr report``
-reads those folders only, so every number in ``docs/results.md`` names the run behind it.
+(:mod:`shapecorr.report`) reads those folders only, so every number in
+``docs/results.md`` names the run behind it.
 """
 
 from __future__ import annotations
@@ -559,7 +559,7 @@ def _configured_epochs(config: str) -> int:
     return network.load_config(_config_path(config))[1].epochs
 
 
-def _configured_seed(config: str) -> int:
+def configured_seed(config: str) -> int:
     from shapecorr import network
     from shapecorr.cli import _config_path
 
@@ -617,7 +617,7 @@ def _chain(
         run = _run_folder(exp, dataset, repeat)
         train = ["train", "--cache", train_cache, "--config", exp.config, "--out", run, "--resume"]
         if repeat:
-            train += ["--seed", str(_configured_seed(exp.config) + repeat)]
+            train += ["--seed", str(configured_seed(exp.config) + repeat)]
         cmds.append(train + ([] if epochs is None else ["--epochs", str(epochs)]))
         evaluate = ["evaluate", "--model", f"{run}/model.pt", "--cache", test_cache, "--out", out]
         cmds.append(evaluate + (["--refine"] if exp.refine else []))
@@ -701,7 +701,7 @@ def run(
         trained, seconds = [], 0.0
         for (k, r), unit in units.items():
             run_dir = Path(_run_folder(exp, exp.unit_dataset(k), r - 1))
-            rows = _metrics_rows(run_dir / "metrics.csv")
+            rows = metrics_log(run_dir / "metrics.csv")
             n = unit.get("epochs_trained", len(rows) if execute else None)
             if n is None:
                 raise ValueError(f"{exp.unit_out(k, r)} does not say how many epochs it had")
@@ -748,8 +748,8 @@ def _combine(exp: Experiment, units: dict[tuple[int, int], dict]) -> dict:
                 "repeat": r,
                 "test": list(ev.names),
                 "accuracy": ev.pooled_accuracy,
-                "within_005": _within_005(ev),
-                "mean_error": metrics._finite_or_none(ev.pooled_mean_error),
+                "within_005": ev.within(0.05),
+                "mean_error": metrics.finite_or_none(ev.pooled_mean_error),
                 "epochs_trained": unit.get("epochs_trained"),
                 "command": unit.get("command"),
                 "commit": unit.get("commit"),
@@ -809,211 +809,7 @@ def _check_matches(exp: Experiment, scored: dict, final: list[str], where: Path)
         raise ValueError(f"{where}/evaluation.json is not {exp.id}'s: " + "; ".join(problems))
 
 
-def _metrics_rows(path: Path) -> list[dict]:
+def metrics_log(path: Path) -> list[dict]:
+    """A training run's ``metrics.csv``, one dict of strings per epoch."""
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
-
-
-@dataclass(frozen=True)
-class Result:
-    """What the report needs of a recorded run."""
-
-    accuracy: float  # exact matches, %
-    within_005: float  # % within 0.05 √area
-    mean_error: float  # ÷ √area
-    evaluation: metrics.Evaluation
-    run: dict
-    spectral_scale: str  # of the scored cache; records before format 4 are all "diameter"
-    protocol: dict | None = None  # a repeated row's runs (see _combine); accuracy: their mean
-
-
-def _within_005(ev: metrics.Evaluation) -> float:
-    """The fraction of an evaluation's pooled correspondences within 0.05 (its normaliser)."""
-    return float(np.interp(0.05, ev.thresholds, ev.pooled_curve))
-
-
-def load_result(folder: Path) -> Result | None:
-    path = folder / "evaluation.json"
-    if not path.is_file():
-        return None
-    scored = json.loads(path.read_text())
-    ev = metrics.Evaluation.from_json(json.dumps(scored["sqrt_area"]))
-    run_json = folder / "run.json"
-    record = json.loads(run_json.read_text()) if run_json.is_file() else {}
-    within = _within_005(ev)
-    scale = scored.get("spectral_scale", "diameter")
-    protocol = scored.get("protocol")
-    accuracy = protocol["mean_accuracy"] if protocol else ev.pooled_accuracy
-    return Result(100 * accuracy, 100 * within, ev.pooled_mean_error, ev, record, scale, protocol)
-
-
-def _row_status(exp: Experiment, r: Result | None, link: str) -> str:
-    if r is None:
-        return "not run yet: `shapecorr experiment " + (exp.same_as or exp.id) + "`"
-    bits = []
-    if r.protocol:
-        runs = [100 * run["accuracy"] for run in r.protocol["runs"]]
-        what = f"{r.protocol['test_sets']} test sets × {r.protocol['repeats']} seeds"
-        bits.append(
-            f"mean of {len(runs)} runs ({what}), {min(runs):.2f}–{max(runs):.2f} %, "
-            f"sd {100 * r.protocol['sd_accuracy']:.2f}"
-        )
-    if exp.method == "train":
-        seed = _configured_seed(exp.config)
-        seeds = f"seeds {seed}–{seed + exp.repeats - 1}" if exp.repeats > 1 else f"seed {seed}"
-        bits.append(f"config `{exp.config}`, {seeds}")
-    if "epochs_run" in r.run:
-        short = r.run["epochs_run"] < r.run.get("epochs_configured", 0)
-        bits.append(
-            f"{r.run['epochs_run']}/{r.run['epochs_configured']} epochs"
-            + (" (**shortened**)" if short else "")
-        )
-    if r.run.get("recorded_after_the_run"):
-        bits.append("recorded after the run")
-    if r.spectral_scale != "area" and exp.method != "blended":  # blended uses no spectra
-        bits.append(f"spectra at unit {r.spectral_scale}")
-    m = r.run.get("machine") or {}
-    if m:
-        bits.append(m.get("gpu") or f"CPU, {m.get('cores')} cores")
-    seconds = r.run.get("training_seconds", r.run.get("seconds"))
-    if seconds is not None:
-        bits.append(f"{seconds / 3600:.2f} h" if seconds >= 360 else f"{seconds:.0f} s")
-    bits.append(f"[record]({link})" + (f" of {exp.same_as}" if exp.same_as else ""))
-    return ", ".join(bits)
-
-
-ABLATION_TABLES = ("4.2", "4.3")
-
-
-def _complete_model_log(results: Path) -> list[dict] | None:
-    """The recorded complete model's per-epoch metrics (``t4.1-full/metrics.csv``), or None
-    when it has not been recorded."""
-    path = results / "t4.1-full" / "metrics.csv"
-    return _metrics_rows(path) if path.is_file() else None
-
-
-def _complete_model_at_same_epochs(
-    exp: Experiment, r: Result | None, complete_log: list[dict] | None
-) -> str:
-    """For an ablation trained for fewer epochs than the complete model's record: the
-    complete model's test accuracy after the same number of epochs (from its per-epoch log,
-    :func:`_complete_model_log`), the fair comparison for a shortened run; '' where it does
-    not apply."""
-    if r is None or exp.table not in ABLATION_TABLES or exp.same_as or "epochs_run" not in r.run:
-        return ""
-    n = int(r.run["epochs_run"])
-    rows = complete_log or []
-    if n >= len(rows):
-        return ""
-    acc = 100 * float(rows[n - 1]["test_accuracy"])
-    return (
-        f"after the same {n} epochs the complete model had {acc:.2f} %, so this row is "
-        f"{r.accuracy - acc:+.2f} points from it: the comparison that holds while both are "
-        "shortened."
-    )
-
-
-def _fmt(x: float | None, digits: int = 2) -> str:
-    return "–" if x is None else f"{x:.{digits}f}"
-
-
-def report(
-    results: str | os.PathLike = "docs/results", out: str | os.PathLike | None = None
-) -> str:
-    """``docs/results.md``: for each table, the thesis's number beside ours, how each run
-    was made, and the Princeton curves of the recorded runs."""
-    results = Path(results)
-    out = Path(out or results.parent / "results.md")
-    lines = [
-        "# Results beside the thesis",
-        "",
-        "Written by `shapecorr report` from the run records in "
-        f"`{results.as_posix()}/` (one folder per experiment, each with the commands that "
-        "made it). Accuracy is the fraction of test vertices mapped to exactly the true "
-        "reference vertex, pooled over the test shapes, as in the thesis. The curves and "
-        "mean errors are geodesic on the reference, divided by the square root of its area "
-        "(Princeton protocol).",
-        "",
-    ]
-    complete_log = _complete_model_log(results)
-    for table, title in TABLES.items():
-        lines += [f"## {title}", ""]
-        if table == "4.4":
-            lines += _training_length(complete_log)
-            continue
-        lines += [
-            "| Row | Thesis (%) | Ours (%) | Ours − thesis | ≤ 0.05 √area (%) | Mean error | Run |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        curves, whys = {}, []
-        for exp in EXPERIMENTS:
-            if exp.table != table:
-                continue
-            folder = results / (exp.same_as or exp.id)
-            link = Path(os.path.relpath(folder / "run.json", out.parent)).as_posix()
-            r = load_result(folder)
-            ours = None if r is None else r.accuracy
-            gap = None if ours is None or exp.thesis is None else ours - exp.thesis
-            row = exp.row + (f" ({exp.note})" if exp.note else "")
-            lines.append(
-                f"| {row} | {_fmt(exp.thesis)} | {_fmt(ours)} | {_fmt(gap)} | "
-                f"{_fmt(None if r is None else r.within_005, 1)} | "
-                f"{_fmt(None if r is None else r.mean_error, 3)} | {_row_status(exp, r, link)} |"
-            )
-            if exp.why and r is not None:
-                whys.append(f"- {exp.row}: {exp.why}")
-            same = _complete_model_at_same_epochs(exp, r, complete_log)
-            if same:
-                whys.append(f"- {exp.row}: {same}")
-            if r is not None:
-                curves[exp.row] = r.evaluation
-        lines.append("")
-        if whys:
-            lines += [*whys, ""]
-        if curves:
-            png = results / f"table_{table}_curves.png"
-            metrics.plot_curves(curves, png, title=title)
-            rel = Path(os.path.relpath(png, out.parent)).as_posix()
-            lines += [f"![{title}]({rel})", ""]
-    lines += [
-        "## Notes",
-        "",
-        "- Runs marked **shortened** stopped before the configured epochs (CPU only); their "
-        "numbers are not comparable with the thesis's 100-epoch runs.",
-        "- Reproduce any row with the command in its `run.json`, or `shapecorr experiment ID`.",
-        "- Rows marked *spectra at unit diameter* were precomputed before cache format 4, "
-        "with every shape scaled to unit geodesic diameter for its geometry vector and HKS; "
-        "since then shapes are scaled to unit area, which keeps the descriptors of one "
-        "surface in different poses alike (docs/precompute.md). Their commit reproduces "
-        "them; `shapecorr precompute --spectral-scale diameter` gives their inputs.",
-        "",
-    ]
-    text = "\n".join(lines)
-    cache.write_atomic_bytes(out, text.encode())
-    return text
-
-
-def _training_length(rows: list[dict] | None) -> list[str]:
-    """Table 4.4 from the full model's per-epoch log (:func:`_complete_model_log`): accuracy
-    and time against epochs."""
-    lines = [
-        "The thesis varies its 'test epochs' × 'training epochs' (50 or 100 each) on a K80: "
-        "50 × 50 69.50 % (6 h), 50 × 100 73.61 % (10 h; its text says 72.66 %), 100 × 50 "
-        "71.45 % (11 h), 100 × 100 73.14 % (20 h). The thesis defines a training epoch as "
-        "'the number of times between the two test phases'; if that counts one-shape steps, "
-        "as the loop of Masci et al.'s tutorial code does, 50 × 50 is 2,500 steps (31 of our "
-        "80-shape epochs) and 100 × 100 is 10,000 (125); that is our reading, not the "
-        "thesis's words. Ours: the full model's test accuracy after each epoch (80 steps) and "
-        "the training time so far, from its `metrics.csv`:",
-        "",
-    ]
-    if rows is None:
-        return lines + ["Not run yet: `shapecorr experiment t4.1-full`.", ""]
-    lines += ["| Epoch | Learning rate | Test accuracy (%) | Wall time (h) |", "|---|---|---|---|"]
-    total = 0.0
-    for r in rows:
-        total += float(r["seconds"])
-        acc = 100 * float(r["test_accuracy"])
-        lr = f"{float(r['lr']):.0e}" if r.get("lr") else ""  # logs before the lr column
-        lines.append(f"| {r['epoch']} | {lr} | {acc:.2f} | {total / 3600:.2f} |")
-    return lines + [""]

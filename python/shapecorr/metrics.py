@@ -291,7 +291,8 @@ def mean_error(errors) -> float:
     return float(e.mean())
 
 
-def _finite_or_none(x: float):
+def finite_or_none(x: float) -> float | None:
+    """``x`` as a float, or None where it is inf or NaN (JSON has neither)."""
     return float(x) if np.isfinite(x) else None
 
 
@@ -318,6 +319,11 @@ class Evaluation:
     pooled_mean_error: float
     pooled_curve: np.ndarray
 
+    def within(self, r: float) -> float:
+        """The fraction of the pooled correspondences with a normalised error of at most
+        ``r`` (the pooled curve, interpolated linearly between its thresholds)."""
+        return float(np.interp(r, self.thresholds, self.pooled_curve))
+
     def to_dict(self) -> dict:
         """Plain JSON-ready data (non-finite means become ``None``)."""
         return {
@@ -327,7 +333,7 @@ class Evaluation:
             "pooled": {
                 "n_known": int(self.n_known.sum()),
                 "accuracy": self.pooled_accuracy,
-                "mean_error": _finite_or_none(self.pooled_mean_error),
+                "mean_error": finite_or_none(self.pooled_mean_error),
                 "curve": self.pooled_curve.tolist(),
             },
             "shapes": [
@@ -335,7 +341,7 @@ class Evaluation:
                     "name": name,
                     "n_known": int(self.n_known[i]),
                     "accuracy": float(self.accuracy[i]),
-                    "mean_error": _finite_or_none(self.mean_error[i]),
+                    "mean_error": finite_or_none(self.mean_error[i]),
                     "curve": self.curves[i].tolist(),
                 }
                 for i, name in enumerate(self.names)
