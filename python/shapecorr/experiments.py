@@ -451,14 +451,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         radius=0.03,
         note="not in the thesis: its radius is 1 %; the thesis's 251-d input",
-        why="38 of 100 epochs: level with the 1 % run (t4.5-full) through epoch 9, then ahead "
-        "while that one levels off near 9.8 %: 19.40 % after 20, 25.01 after 30, 27.92 after 38 "
-        "(peak 28.24 after 37), gaining about 0.35 points an epoch over epochs 31-38 at lr "
-        "1e-3; test loss 3.39, training accuracy 54.6 %. cat2 29.42, cat7 16.17, dog6 30.18, "
-        "horse6 35.90 %. Far above the forest on the same 251 dimensions (14.74 %), still "
-        "32.90 points below the thesis: the wider disk helps the 251-d network, slowly. "
-        "Retrained on an AMD EPYC machine; the first run (Intel, 2026-12-15) had 18.22 % after "
-        "20 (docs/training.md).",
+        why="56 of 100 epochs: level with the 1 % run (t4.5-full) through epoch 9, then ahead "
+        "while that one levels off near 9.8 %: 19.40 % after 20, 25.01 after 30, 31.80 after 50 "
+        "at lr 1e-3 (about 0.3 points an epoch over 39-50); the config's tenfold decay after "
+        "epoch 50 added 2 points at once (33.78 after 51) and then levelled, 33.80 % after 56 "
+        "(peak 34.20 after 55); test loss 3.19, training accuracy 65.9 %. cat2 36.87, cat7 "
+        "19.61, dog6 38.81, horse6 39.89 %. Far above the forest on the same 251 dimensions "
+        "(14.74 %), still 27.02 points below the thesis: the wider disk helps the 251-d "
+        "network, slowly. Trained on an AMD EPYC machine; the first run (Intel, 2026-12-15) "
+        "had 18.22 % after 20 (docs/training.md).",
     ),
     Experiment(
         "t4.5-full-shot",
