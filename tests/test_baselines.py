@@ -256,6 +256,11 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
     default = experiments.commands(experiments.select("t4.1-full")[0])
     assert default[0][:4] == ["precompute", "faust", "--out", "cache/faust"]
     assert "--radius" not in default[0]
+    # Likewise a geometry vector of other width: a cache of its own, the flag passed on.
+    wide = experiments.Experiment("z", "4.5", "r", "forest", None, dataset="tosca", gv_basis=50)
+    assert experiments.commands(wide)[0] == (
+        "precompute tosca --out cache/tosca_gv50 --jobs 2 --gv-basis 50".split()
+    )
 
 
 def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epochs(tmp_path):

@@ -113,6 +113,19 @@ def test_spectral_scale_is_recorded_and_a_foreign_gv_range_is_refused(folder, tm
     assert run(folder, tmp_path / "test", "--gv-range-from", str(area)) == 0
 
 
+def test_the_geometry_vector_has_as_many_dimensions_as_gv_basis(folder, tmp_path):
+    out = tmp_path / "gv20"
+    assert run(folder, out, "--radius", "0.05", "--descriptors", "gv,hks", "--gv-basis", "20") == 0
+    sample = cache.read_sample(sorted(out.glob("*.npz"))[0])
+    assert sample.descriptors.shape[1] == 20 + 101
+    assert np.count_nonzero(sample.descriptor_names == "gv") == 20
+    assert sample.meta["config"]["gv_basis"] == 20
+    gv = sample.descriptors[:, sample.descriptor_names == "gv"]
+    np.testing.assert_allclose(np.linalg.norm(gv, axis=1), 1.0, rtol=1e-5)  # unit rows
+    with pytest.raises(SystemExit, match="gv_basis must be at least 4"):
+        run(folder, tmp_path / "c", "--gv-basis", "3")
+
+
 def test_a_config_recorded_before_spectral_scale_reads_back_as_diameter():
     old = {"descriptors": ["gv", "hks"], "radius": 0.03}
     assert cache.config_from_meta(old).spectral_scale == "diameter"

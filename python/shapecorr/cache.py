@@ -45,8 +45,9 @@ DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
 @dataclass(frozen=True)
 class PrecomputeConfig:
     """Everything that determines a cached sample. Radii are fractions of the geodesic
-    diameter. ``descriptors`` picks and orders the blocks: ``gv`` (150-d geometry vector),
-    ``hks`` (101-d), ``wks`` (100-d), ``shot`` (544-d); the thesis uses gv+hks+shot (795-d).
+    diameter. ``descriptors`` picks and orders the blocks: ``gv`` (the geometry vector,
+    ``gv_basis``-d, 150 in the thesis), ``hks`` (101-d), ``wks`` (100-d), ``shot`` (544-d);
+    the thesis uses gv+hks+shot (795-d).
 
     ``spectral_scale``: the spectral descriptors (gv, HKS, WKS) are computed on the shape
     scaled to unit surface area (``"area"``) or to unit geodesic diameter (``"diameter"``,
@@ -81,6 +82,8 @@ class PrecomputeConfig:
             raise ValueError(
                 f"spectral_scale must be one of {SPECTRAL_SCALES}, got {self.spectral_scale!r}"
             )
+        if self.gv_basis < 4:  # cubic B-splines: at least degree + 1 of them
+            raise ValueError(f"gv_basis must be at least 4 (cubic B-splines), got {self.gv_basis}")
 
 
 def config_from_meta(fields: dict) -> PrecomputeConfig:

@@ -1,7 +1,8 @@
 """The ``shapecorr`` command: a thin shell over the library.
 
     shapecorr precompute [DATASET] [--out CACHE] [--descriptors gv,hks,shot] [--radius 0.01]
-                         [--jobs N] [--shard K/N] [--threads T] [--gv-range-from CACHE]
+                         [--gv-basis 150] [--jobs N] [--shard K/N] [--threads T]
+                         [--gv-range-from CACHE]
     shapecorr train [--cache CACHE] [--config NAME|FILE] [--out RUN] [--epochs N] [--resume]
     shapecorr evaluate --model RUN/model.pt [--cache CACHE] [--split test|train|all]
     shapecorr match A B --model RUN/model.pt [--out DIR]
@@ -105,6 +106,7 @@ def precompute_command(ns: argparse.Namespace) -> int:
         config = cache.PrecomputeConfig(
             descriptors=descriptors,
             n_eigen=ns.eigen,
+            gv_basis=ns.gv_basis,
             radius=ns.radius,
             interpolation=ns.interpolation,
             spectral_scale=ns.spectral_scale,
@@ -315,6 +317,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--descriptors", default="gv,hks,shot", help="comma-separated: gv,hks,wks,shot")
     p.add_argument("--radius", type=float, default=0.01, help="patch radius / geodesic diameter")
     p.add_argument("--eigen", type=int, default=300, help="Laplace–Beltrami eigenpairs")
+    p.add_argument(
+        "--gv-basis",
+        type=int,
+        default=150,
+        help="B-splines (dimensions) of the geometry vector, spanning the eigenvalue range",
+    )
     p.add_argument("--interpolation", default="soft", choices=["soft", "barycentric"])
     p.add_argument(
         "--spectral-scale",

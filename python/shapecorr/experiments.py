@@ -36,7 +36,8 @@ class Experiment:
     what is precomputed and trained on; test_dataset: where it is scored (FAUST_5k: the
     remeshed test); thesis: the thesis's exact-match accuracy (%); radius: the patch radius
     (fraction of the geodesic diameter) where it is not the default 1 %, precomputed into
-    caches of its own (``cache/faust_r3`` for 3 %, and likewise for test_dataset).
+    caches of its own (``cache/faust_r3`` for 3 %, and likewise for test_dataset); gv_basis:
+    the geometry vector's B-splines where they are not the thesis's 150 (``…_gv50``).
     """
 
     id: str
@@ -53,6 +54,7 @@ class Experiment:
     options: tuple[str, ...] = ()  # extra arguments of the final command
     why: str = ""  # what we think explains the gap to the thesis, where we have evidence
     radius: float | None = None
+    gv_basis: int | None = None
     # The thesis's Table 4.5 protocol: the row is the mean over ``test_sets`` test sets
     # (datasets.TOSCA_TEST_SETS) × ``repeats`` runs with seeds seed, seed + 1, …
     test_sets: int = 1
@@ -91,14 +93,16 @@ class Experiment:
 
     def cache_name(self, dataset: str) -> str:
         """The folder name under ``cache/`` of ``dataset`` precomputed for this row."""
-        return dataset if self.radius is None else f"{dataset}_r{self.radius * 100:g}"
+        radius = "" if self.radius is None else f"_r{self.radius * 100:g}"
+        gv = "" if self.gv_basis is None else f"_gv{self.gv_basis}"
+        return dataset + radius + gv
 
     def precompute(self, dataset: str, jobs: int) -> list[str]:
         """The precompute command line of ``dataset`` for this row (without extra options)."""
         out = ["--out", f"cache/{self.cache_name(dataset)}", "--jobs", str(jobs)]
-        return ["precompute", dataset, *out] + (
-            [] if self.radius is None else ["--radius", f"{self.radius:g}"]
-        )
+        radius = [] if self.radius is None else ["--radius", f"{self.radius:g}"]
+        gv = [] if self.gv_basis is None else ["--gv-basis", str(self.gv_basis)]
+        return ["precompute", dataset, *out, *radius, *gv]
 
 
 EXPERIMENTS: tuple[Experiment, ...] = (
@@ -387,6 +391,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         options=("--descriptors", "gv", "hks"),
     ),
     Experiment(
+        "t4.5-forest-251-gv50",
+        "4.5",
+        "Random forest on the 251-d input with a 50-d geometry vector",
+        "forest",
+        None,
+        dataset="tosca_mixed_7k",
+        gv_basis=50,
+        note="not in the thesis: 50 wider B-splines instead of 150, so 201-d",
+        options=("--descriptors", "gv", "hks"),
+    ),
+    Experiment(
         "t4.5-forest-251-x5",
         "4.5",
         "Random forest on the 251-d input, the thesis's protocol",
@@ -460,6 +475,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "(14.74 %), still 27.02 points below the thesis: the wider disk helps the 251-d "
         "network, slowly. Trained on an AMD EPYC machine; the first run (Intel, 2026-12-15) "
         "had 18.22 % after 20 (docs/training.md).",
+    ),
+    Experiment(
+        "t4.5-full-gv50",
+        "4.5",
+        "Our method with a 50-d geometry vector",
+        "train",
+        None,
+        config="tosca",
+        dataset="tosca_mixed_7k",
+        gv_basis=50,
+        note="not in the thesis: 50 wider B-splines instead of 150, so a 201-d input",
     ),
     Experiment(
         "t4.5-full-shot",
