@@ -488,6 +488,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         note="not in the thesis: 50 wider B-splines instead of 150, so a 201-d input",
     ),
     Experiment(
+        "t4.5-full-gv20",
+        "4.5",
+        "Our method with a 20-d geometry vector",
+        "train",
+        None,
+        config="tosca",
+        dataset="tosca_mixed_7k",
+        gv_basis=20,
+        note="not in the thesis: 20 wider B-splines instead of 150, so a 121-d input",
+    ),
+    Experiment(
         "t4.5-full-shot",
         "4.5",
         "Our method with SHOT (795-d input; the thesis: 251-d)",
