@@ -353,6 +353,10 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         30.22,
         dataset="tosca_mixed_7k",
         note="5 test sets, averaged; it has no seed to repeat",
+        why="The five test sets score 13.74, 9.70, 11.07, 10.46 and 13.66 %; the first, the "
+        "single-split row's, reproduces it exactly and is again the easiest. Cross-class maps "
+        "fail as on that split (a cat or horse is not near-isometric to the reference dog0). "
+        "Sets 2-5 took 252-1301 s each on one thread, most of them beside trainings.",
         test_sets=5,
     ),
     Experiment(
@@ -400,6 +404,11 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         gv_basis=50,
         note="not in the thesis: 50 wider B-splines instead of 150, so 201-d",
         options=("--descriptors", "gv", "hks"),
+        why="The same forest as t4.5-forest-251 on the same test set, with the geometry vector "
+        "made of 50 B-splines over the same 300 eigenvalues: 19.48 against 14.74 % (cat2 16.38, "
+        "cat7 6.03, dog6 26.49, horse6 29.02 %). On the geometry vector alone the gain is larger "
+        "and grows as the splines get fewer and wider: 6.30 % with 150, 19.72 with 50, 31.12 "
+        "with 20, 32.99 with 10 (8 trees, benches/gv_width.py, docs/precompute.md).",
     ),
     Experiment(
         "t4.5-forest-251-x5",
@@ -486,6 +495,11 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         gv_basis=50,
         note="not in the thesis: 50 wider B-splines instead of 150, so a 201-d input",
+        why="12 epochs at 1 %, the config and seed of t4.5-full: the wider geometry vector that "
+        "lifts the forest (t4.5-forest-251-gv50) slows the network. Behind t4.5-full at every "
+        "epoch: 1.04, 4.07, 7.27, 7.75 % after 1, 4, 10, 12 against 1.33, 5.90, 9.22, 9.50; "
+        "training accuracy 10.7 against 20.3 % after 12 (cat2 8.31, cat7 5.40, dog6 4.58, "
+        "horse6 12.73 %). 115-174 s per epoch, beside other jobs.",
     ),
     Experiment(
         "t4.5-full-gv20",

@@ -53,7 +53,9 @@ def _row_status(exp: experiments.Experiment, r: Result | None, link: str) -> str
     bits = []
     if r.protocol:
         runs = [100 * run["accuracy"] for run in r.protocol["runs"]]
-        what = f"{r.protocol['test_sets']} test sets × {r.protocol['repeats']} seeds"
+        what = f"{r.protocol['test_sets']} test sets" + (
+            f" × {r.protocol['repeats']} seeds" if r.protocol["repeats"] > 1 else ""
+        )
         bits.append(
             f"mean of {len(runs)} runs ({what}), {min(runs):.2f}–{max(runs):.2f} %, "
             f"sd {100 * r.protocol['sd_accuracy']:.2f}"
