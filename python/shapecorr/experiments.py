@@ -511,6 +511,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_mixed_7k",
         gv_basis=20,
         note="not in the thesis: 20 wider B-splines instead of 150, so a 121-d input",
+        why="5 epochs at 1 %, the config and seed of t4.5-full, stopped early: slower still than "
+        "the 50-spline run, 0.53, 1.54, 2.21, 2.83, 3.12 % after epochs 1-5 against 1.04, 2.33, "
+        "3.53, 4.07, 5.15 (50 splines) and 1.33, 3.30, 4.71, 5.90, 7.37 (150, t4.5-full); "
+        "training accuracy 2.9 % after 5. The fewer the splines, the slower the network learns, "
+        "the opposite of the forest (benches/gv_width.py). 233-267 s per epoch beside the "
+        "test suite.",
     ),
     Experiment(
         "t4.5-full-shot",
