@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from common import machine_info, write_json
 
-from shapecorr import baselines, cache, datasets, forest, precompute, spectral
+from shapecorr import baselines, cache, datasets, forest, metrics, precompute, spectral
 
 THESIS = (300, 150)  # eigenvalues, B-splines
 WIDTHS = ((300, 50), (300, 30), (300, 20), (300, 10), (100, 150), (100, 50))
@@ -69,15 +69,16 @@ def _forest_accuracy(shapes, features, trees: int, jobs: int, reference: np.ndar
         np.concatenate([shapes[i]["labels"] for i in train]),
         reference,
     )
-    hits, known, per_shape = 0, 0, {}
-    for i in test:
-        labels = shapes[i]["labels"]
-        ok = labels >= 0
-        right = model.predict(features[i])[ok] == labels[ok]
-        hits, known = hits + int(right.sum()), known + int(ok.sum())
-        per_shape[shapes[i]["meta"]["name"]] = round(100 * float(right.mean()), 2)
+    preds = {i: model.predict(features[i]) for i in test}
+    pooled = metrics.accuracy_at_zero(
+        np.concatenate(list(preds.values())), np.concatenate([shapes[i]["labels"] for i in test])
+    )
+    per_shape = {
+        shapes[i]["meta"]["name"]: round(100 * metrics.accuracy_at_zero(p, shapes[i]["labels"]), 2)
+        for i, p in preds.items()
+    }
     return {
-        "exact_percent": round(100 * hits / known, 2),
+        "exact_percent": round(100 * pooled, 2),
         "per_shape": per_shape,
         "seconds": round(time.perf_counter() - t0, 1),
     }
