@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -14,6 +17,7 @@ from conftest import precomputed_cache
 torch = pytest.importorskip("torch")
 
 from shapecorr import cache, datasets, evaluate, network, train  # noqa: E402
+from shapecorr.interrupt import StopAtCheckpoint  # noqa: E402
 
 N_VERTICES = 1000
 NET = network.NetworkConfig(descriptors=("gv", "hks", "shot"), gc_widths=(16, 16, 16), dropout=0.1)
@@ -138,6 +142,77 @@ def test_a_crashed_run_resumes_to_the_same_weights(cache_dir, tmp_path):
     for k in a:
         assert torch.equal(a[k], b[k]), k
     assert [r["train_loss"] for r in resumed] == [r["train_loss"] for r in rows]
+
+
+def test_a_signal_stops_the_run_at_its_next_checkpoint_and_resume_finishes_it(cache_dir, tmp_path):
+    """SIGTERM in the middle of epoch 1 lets that epoch finish and be checkpointed, then
+    the run stops (no model.pt); resumed, it ends with an uninterrupted run's weights."""
+    whole = tmp_path / "whole"
+    train.train(cache_dir, whole, NET, TRAIN, progress=False)
+
+    def terminate(epoch, step):
+        if epoch == 0 and step == 1:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    before = signal.getsignal(signal.SIGTERM)
+    messages: list[str] = []
+    stopped = tmp_path / "stopped"
+    with StopAtCheckpoint(messages.append) as stop:
+        with pytest.raises(train.TrainingStopped) as info:
+            kw = {"after_step": terminate, "should_stop": stop, "log": messages.append}
+            train.train(cache_dir, stopped, NET, TRAIN, progress=False, **kw)
+        assert signal.getsignal(signal.SIGTERM) is before  # a second signal acts at once
+    assert (info.value.epochs, info.value.configured, stop.exit_code) == (1, 3, 143)
+    assert messages[0].startswith("SIGTERM: finishing the epoch")
+    assert torch.load(stopped / "last.pt", weights_only=False)["epoch"] == 0
+    assert len((stopped / "metrics.csv").read_text().splitlines()) == 2  # header, epoch 1
+    assert not (stopped / "model.pt").exists()
+    train.train(cache_dir, stopped, NET, TRAIN, progress=False, resume=True)
+    a, b = _weights(whole), _weights(stopped)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_a_second_signal_is_not_held_back():
+    before = signal.getsignal(signal.SIGINT)
+    with StopAtCheckpoint(lambda m: None) as stop:
+        assert not stop()
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)  # the handler runs in the main thread between bytecodes
+        assert stop() and stop.exit_code == 130
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_shapecorr_train_stops_at_a_checkpoint_on_sigterm(cache_dir, tmp_path):
+    """The command line: SIGTERM once an epoch is logged; the process finishes the epoch it
+    is in, exits 143 and says how to go on, and its checkpoint matches its metrics log."""
+    import subprocess
+    import sys
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        '[network]\ndescriptors = ["gv", "hks", "shot"]\ngc_widths = [8, 8]\ndropout = 0.1\n'
+        "[train]\nlr = 1e-2\nepochs = 200\nseed = 0\n"
+    )
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "shapecorr.cli", "train", "--cache", str(cache_dir)]
+    cmd += ["--config", str(config), "--out", str(run), "--quiet", "--device", "cpu"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 180
+    while not (run / "metrics.csv").is_file() and proc.poll() is None:
+        assert time.monotonic() < deadline, "no epoch finished in 180 s"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == 143, err[-2000:]
+    assert "SIGTERM: finishing the epoch" in err and "with --resume continues" in err
+    rows = len((run / "metrics.csv").read_text().splitlines()) - 1
+    assert 1 <= rows < 200
+    assert torch.load(run / "last.pt", weights_only=False)["epoch"] == rows - 1
+    assert not (run / "model.pt").exists()
 
 
 def test_operators_read_from_disk_train_to_the_same_weights(cache_dir, tmp_path, monkeypatch):

@@ -32,6 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from shapecorr import cache, datasets
+from shapecorr.interrupt import StopAtCheckpoint
 from shapecorr.precompute import (
     Report,
     fit_gv_range,
@@ -179,6 +180,11 @@ def _config_path(name: str) -> Path:
     raise SystemExit(f"config {name!r} is neither a file nor one of {known}")
 
 
+def _log(message: str) -> None:
+    """A line on stderr that does not break a progress bar."""
+    tqdm.write(message, file=sys.stderr)
+
+
 def train_command(ns: argparse.Namespace) -> int:
     from shapecorr import network, train
 
@@ -197,19 +203,30 @@ def train_command(ns: argparse.Namespace) -> int:
     elif not any(cache_dir.glob("*.npz")):
         raise SystemExit(f"no cached samples in {cache_dir}: run `shapecorr precompute` first")
     run = Path(ns.out or Path("runs") / path.stem)
-    train.train(
-        cache_dir,
-        run,
-        net,
-        training,
-        config_text=path.read_text(),
-        device=ns.device,
-        resume=ns.resume,
-        progress=not ns.quiet,
-        operator_memory=ns.operator_memory * 1e9,
-        precision=ns.precision,
-        operators_on_disk=ns.operators_on_disk,
-    )
+    with StopAtCheckpoint(_log) as stop:
+        try:
+            train.train(
+                cache_dir,
+                run,
+                net,
+                training,
+                config_text=path.read_text(),
+                device=ns.device,
+                resume=ns.resume,
+                progress=not ns.quiet,
+                log=_log,
+                operator_memory=ns.operator_memory * 1e9,
+                precision=ns.precision,
+                operators_on_disk=ns.operators_on_disk,
+                should_stop=stop,
+            )
+        except train.TrainingStopped as e:
+            print(
+                f"stopped after epoch {e.epochs} of {e.configured}; checkpoint {run / 'last.pt'}; "
+                "the same command with --resume continues",
+                file=sys.stderr,
+            )
+            return stop.exit_code
     print(f"model: {run / 'model.pt'}, metrics: {run / 'metrics.csv'}")
     return 0
 

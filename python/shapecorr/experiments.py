@@ -731,6 +731,11 @@ def run(
     if execute:
         for cmd in (cmd for _, chain in planned for cmd in chain):
             code = main(cmd)
+            if code in (130, 143):  # shapecorr train stopped at a checkpoint by a signal
+                raise RuntimeError(
+                    f"`shapecorr {cmd[0]}` stopped at a checkpoint on a signal; "
+                    "the same `shapecorr experiment` command resumes it"
+                )
             if code:
                 raise RuntimeError(f"`shapecorr {' '.join(cmd)}` failed with exit code {code}")
             done.append("shapecorr " + " ".join(cmd))

@@ -41,6 +41,15 @@ CHECKPOINT_VERSION = 1
 PRECISIONS = ("fp32", "bf16")
 
 
+class TrainingStopped(Exception):
+    """Raised by :func:`train` when ``should_stop`` asked it to stop: ``epochs`` epochs are
+    done and checkpointed in ``run/last.pt``, and ``resume=True`` continues from there."""
+
+    def __init__(self, run: Path, epochs: int, configured: int):
+        super().__init__(f"{run} stopped after epoch {epochs} of {configured} on request")
+        self.run, self.epochs, self.configured = run, epochs, configured
+
+
 @dataclass
 class Shape:
     """One training or test shape on the device: x (V, D) float32 selected descriptors,
@@ -311,6 +320,7 @@ def train(
     operator_memory: float = 8e9,
     precision: str = "fp32",
     operators_on_disk: bool = False,
+    should_stop: Callable[[], bool] | None = None,
 ) -> list[dict]:
     """Train ``network`` on the cache's training shapes for ``training.epochs`` epochs,
     testing on its test shapes after each epoch; returns the metrics rows.
@@ -327,6 +337,10 @@ def train(
     operators within ``operator_memory`` in memory and reads the others from the cache
     files, each while the step before it runs (:func:`load_shapes`): the same training in
     less memory (FAUST at 3 %: the patch matrices held are 7.4 GB).
+
+    ``should_stop()`` is asked after each epoch; when it says yes (on one rank at least) the
+    run stops once that epoch is checkpointed and raises :class:`TrainingStopped`, writing no
+    ``model.pt`` (:class:`shapecorr.interrupt.StopAtCheckpoint` asks it on a signal).
     """
     check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
@@ -436,13 +450,14 @@ def train(
             bar.set_postfix(loss=f"{total / count:.3f}", acc=f"{correct / count:.3f}")
             if after_step is not None:
                 after_step(epoch, step)
+        stop = should_stop is not None and should_stop()
         if world > 1:  # the epoch's training metrics over every rank's shapes
             import torch.distributed as dist
 
-            sums = torch.tensor([total, float(correct), float(count)], dtype=torch.float64)
-            sums = sums.to(dev)  # NCCL reduces CUDA tensors, gloo CPU ones
-            dist.all_reduce(sums)
-            total, correct, count = float(sums[0]), int(sums[1]), int(sums[2])
+            sums = [total, float(correct), float(count), float(stop)]
+            sums = torch.tensor(sums, dtype=torch.float64, device=dev)  # NCCL: CUDA, gloo: CPU
+            dist.all_reduce(sums)  # and the ranks agree to stop if any one was asked to
+            total, correct, count, stop = float(sums[0]), int(sums[1]), int(sums[2]), bool(sums[3])
         test_loss, test_acc = (np.nan, np.nan)
         if test_set and rank == 0:
             test_loss, test_acc = evaluate_shapes(model, test_set, budget, pool)
@@ -476,6 +491,11 @@ def train(
                 for k, v in row.items():
                     if k != "epoch" and isinstance(v, int | float):  # not text columns
                         board.add_scalar(k, v, epoch + 1)
+        if world == 1 and should_stop is not None:  # asked during the test pass
+            stop = should_stop()
+        if stop and epoch + 1 < training.epochs:
+            _close(pool, board, world)
+            raise TrainingStopped(run, epoch + 1, training.epochs)
     if pool is not None:
         pool.shutdown()
     if rank == 0:
@@ -488,6 +508,21 @@ def train(
         dist.barrier()
         dist.destroy_process_group()
     return rows
+
+
+def _close(pool: ThreadPoolExecutor | None, board, world: int) -> None:
+    """Release what a run stopped early holds: the reader thread, the TensorBoard writer and
+    the process group, once every rank is there (rank 0 may still be writing the checkpoint,
+    and torchrun stops all ranks when one exits)."""
+    if pool is not None:
+        pool.shutdown()
+    if board is not None:
+        board.close()
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+        dist.destroy_process_group()
 
 
 def _resumable(
