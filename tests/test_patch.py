@@ -143,3 +143,80 @@ def test_absurd_bin_counts_are_refused_not_allocated():
         m.patch_operator(0.1, n_rho=10**7, n_theta=10**7)
     with pytest.raises(ValueError, match="threads"):
         m.patch_operator(0.1, threads=10**6)
+
+
+def _toolbox_reference(mesh, radius, n_rho=5, n_theta=16, fhs=0.2, fha=0.01, reach=1.5):
+    """The toolbox operator written again from its description, vectorised over the disk
+    entries of ``geodesic_polar`` at ``reach`` radii (absolute ``radius``)."""
+    polar = mesh.geodesic_polar(reach * radius, "absolute")
+    d, a = polar.dist.tocoo(), polar.angle.tocoo()
+    i, j, rho, theta = d.row, d.col, np.maximum(d.data, 1e-3 * radius), a.data
+    other = i != j
+    i, j, rho, theta = i[other], j[other], rho[other], theta[other]
+    step = radius / n_rho
+    mids = (np.arange(n_rho) + 0.5) * step
+    log_ring = -(((rho[:, None] - mids) / (fhs * step)) ** 2)
+    log_ring[:, 0] = -np.logaddexp(0.0, (rho - mids[0]) / (fhs * mids[0]))
+    ring = np.exp(log_ring - log_ring.max(1, keepdims=True))
+    ring /= ring.sum(1, keepdims=True)
+    ring[ring <= 1e-3] = 0.0
+    rays = 2 * np.pi * np.arange(n_theta) / n_theta
+    along, across = (
+        rho[:, None] * np.cos(theta[:, None] - rays),
+        rho[:, None] * np.abs(np.sin(theta[:, None] - rays)),
+    )
+    gap = np.where(along <= 0, rho[:, None], np.hypot(across, np.maximum(along - radius, 0)))
+    log_ray = -((gap / rho[:, None]) ** 2) / fha
+    ray = np.exp(log_ray - log_ray.max(1, keepdims=True))
+    ray /= ray.sum(1, keepdims=True)
+    area = (mesh.vertex_areas()[j] * (0.01 / radius) ** 2).astype(np.float32)
+    w = area[:, None, None] * ring.astype(np.float32)[:, :, None] * ray.astype(np.float32)[:, None]
+    rows = (i[:, None, None] * n_rho + np.arange(n_rho)[:, None]) * n_theta + np.arange(n_theta)
+    rows, cols = np.broadcast_to(rows, w.shape).ravel(), np.broadcast_to(j[:, None, None], w.shape)
+    m = sp.csr_array(
+        (w.ravel().astype(np.float64), (rows, cols.ravel())),
+        shape=(mesh.n_vertices * n_rho * n_theta, mesh.n_vertices),
+    )
+    m.sum_duplicates()
+    m.eliminate_zeros()
+    counts = np.diff(m.indptr)
+    top = np.zeros(m.shape[0])
+    top[counts > 0] = np.maximum.reduceat(m.data, m.indptr[:-1][counts > 0])
+    m.data[m.data <= 0.01 * np.repeat(top, counts)] = 0.0
+    m.eliminate_zeros()
+    total = np.asarray(m.sum(axis=1)).ravel()
+    return sp.csr_array(sp.diags_array(np.divide(1.0, total, where=total > 0, out=total * 0)) @ m)
+
+
+def test_toolbox_operator_matches_its_description_written_in_numpy(ellipsoid):
+    r = 1.5 * ellipsoid.mean_edge_length  # sparse disks, as FAUST's at 1 %
+    op = ellipsoid.patch_operator(r, "absolute", interpolation="toolbox")
+    expected = _toolbox_reference(ellipsoid, r)
+    got = op.matrix.astype(np.float64)
+    # Rows whose only candidates' f32 products sit at the edge of underflow may come out
+    # filled in one and empty in the other; measured: 22 entries of 166217 here.
+    pattern = abs((got != 0).astype(np.int8) - (expected != 0).astype(np.int8))
+    unsure = np.unique(pattern.tocoo().row)
+    assert len(unsure) < 1e-3 * got.shape[0]
+    keep = np.setdiff1d(np.arange(got.shape[0]), unsure)
+    assert abs(got[keep] - expected[keep]).max() < 1e-5
+    sums = np.asarray(got.sum(axis=1)).ravel()
+    assert np.all((sums == 0) | (np.abs(sums - 1) < 1e-5))
+    assert 0 < (sums == 0).mean() < 0.5  # some bins nothing reaches stay empty
+    coo = got.tocoo()
+    assert np.all(coo.col != coo.row // 80)  # the centre takes no part
+
+
+def test_faust_toolbox_operator_fills_its_first_ring_from_beyond_the_radius(faust_path):
+    m = sc.load_mesh(faust_path)
+    op = m.patch_operator(interpolation="toolbox")
+    sums = op.matrix.sum(axis=1)
+    assert np.all((sums == 0) | (np.abs(sums - 1) < 1e-5))
+    coo = op.matrix.tocoo()
+    polar = m.geodesic_polar(0.015)
+    dist = polar.dist.tocsr()[coo.row // 80, coo.col]
+    first = (coo.row // 16) % 5 == 0
+    beyond = dist > op.radius
+    # measured: 92 % of the first ring's weight comes from between 1 and 1.5 radii
+    assert coo.data[first & beyond].sum() > 0.8 * coo.data[first].sum()
+    assert dist.max() <= 1.5 * op.radius * (1 + 1e-9)

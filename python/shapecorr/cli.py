@@ -357,7 +357,12 @@ def main(argv: list[str] | None = None) -> int:
         default=150,
         help="B-splines (dimensions) of the geometry vector, spanning the eigenvalue range",
     )
-    p.add_argument("--interpolation", default="soft", choices=["soft", "barycentric"])
+    p.add_argument(
+        "--interpolation",
+        default="soft",
+        choices=["soft", "barycentric", "toolbox"],
+        help="patch operator weights (docs/geometry.md); toolbox: Masci et al.'s original",
+    )
     p.add_argument(
         "--spectral-scale",
         default="area",

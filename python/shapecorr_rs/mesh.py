@@ -217,7 +217,7 @@ class Mesh:
         *,
         n_rho: int = 5,
         n_theta: int = 16,
-        interpolation: Literal["soft", "barycentric"] = "soft",
+        interpolation: Literal["soft", "barycentric", "toolbox"] = "soft",
         sigma_rho: float = 1.0,
         sigma_theta: float = 1.0,
         prune: float = 0.01,
@@ -230,7 +230,11 @@ class Mesh:
         weights are Gaussian in ρ (σ = ``sigma_rho`` ring spacings) and θ (σ =
         ``sigma_theta`` ray spacings) times vertex area, pruned below ``prune`` of each row's
         largest and normalised; ``barycentric`` takes three weights per bin centre from the
-        Delaunay triangulation of the polar chart.
+        Delaunay triangulation of the polar chart; ``toolbox`` reproduces the memberships of
+        Masci et al.'s data-preparation toolbox (a disk marched to 1.5 radii, each vertex
+        sharing itself among the rings and among the rays, the centre left out, rows that
+        nothing reaches left empty; ``docs/geometry.md``), and ignores the three softness
+        arguments.
         """
         r = self.absolute_radius(radius, radius_unit)
         out = self._native.patch_operator(

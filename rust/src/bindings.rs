@@ -282,9 +282,10 @@ impl PyMesh {
                 prune,
             },
             "barycentric" => Interpolation::Barycentric,
+            "toolbox" => Interpolation::TOOLBOX,
             other => {
                 return Err(PyValueError::new_err(format!(
-                    "interpolation must be 'soft' or 'barycentric', got {other:?}"
+                    "interpolation must be 'soft', 'barycentric' or 'toolbox', got {other:?}"
                 )))
             }
         };

@@ -13,6 +13,14 @@
 //!   and each bin centre takes the three barycentric weights of the triangle that contains
 //!   it; a centre outside the triangulated disk (a disk cut by a boundary) takes its nearest
 //!   disk vertex and is counted.
+//! - `Toolbox`: the memberships of Masci et al.'s data-preparation toolbox (the MATLAB code
+//!   that made GCNN's inputs; `compute_extraction.m`, `compute_disk.m`,
+//!   `get_descriptor_from_net.m`), described in `docs/geometry.md`: the disk is marched to
+//!   `reach`·ρ₀, each vertex shares one unit of membership among the rings (a sigmoid for the
+//!   first, narrow Gaussians for the others, both `fhs` wide) and one among the rays
+//!   (exp(−(d_t/ρ)²/`fha`), d_t its distance to ray t), the centre takes no part, and each
+//!   bin keeps the weights above 1 % of its largest, normalised; a bin nothing reaches is an
+//!   empty row.
 //!
 //! Ring centres are ρ_r = (r + ½)·ρ₀/Nρ and ray directions θ_t = 2π·t/Nθ.
 
@@ -33,6 +41,10 @@ pub enum Interpolation {
     },
     /// Three barycentric weights in the Delaunay triangulation of the polar chart.
     Barycentric,
+    /// The GCNN toolbox's per-vertex ring and ray memberships over a disk marched to
+    /// `reach`·ρ₀; `fhs` is the ring softness (in units of the ring spacing, and of the first
+    /// ring's centre for its sigmoid), `fha` the ray softness.
+    Toolbox { fhs: f64, fha: f64, reach: f64 },
 }
 
 impl Interpolation {
@@ -42,7 +54,24 @@ impl Interpolation {
         sigma_theta: 1.0,
         prune: 0.01,
     };
+    /// The toolbox's own settings (`run_forrest_run.m`: fhs 0.2, fha 0.01; distances
+    /// marched to 1.5 ρ₀ in `compute_extraction.m`).
+    pub const TOOLBOX: Interpolation = Interpolation::Toolbox {
+        fhs: 0.2,
+        fha: 0.01,
+        reach: 1.5,
+    };
 }
+
+/// Toolbox: ring memberships at or below this (after sharing) are dropped, as there.
+const TOOLBOX_RING_KEEP: f64 = 1e-3;
+/// Toolbox: a bin keeps the weights above this fraction of its largest, as there.
+const TOOLBOX_PRUNE: f64 = 0.01;
+/// Toolbox: its radius on shapes scaled to unit geodesic diameter (the frame of its products).
+const TOOLBOX_FRAME_RADIUS: f64 = 0.01;
+/// Toolbox: distances are floored at this fraction of ρ₀ before ρ divides them (the
+/// toolbox floors at 1e-5 of the diameter, which is this at its radius of 1 %).
+const TOOLBOX_FLOOR: f64 = 1e-3;
 
 /// Parameters of a patch operator.
 #[derive(Clone, Copy, Debug)]
@@ -64,7 +93,7 @@ pub enum PatchError {
     Radius(f64),
     #[error("n_rho and n_theta must be at least 1 and n_rho·n_theta at most 65536, got {0} and {1}")]
     Bins(usize, usize),
-    #[error("softness parameters must be positive and prune in [0, 1): {0:?}")]
+    #[error("softness parameters must be positive, prune in [0, 1) and reach finite and at least 1: {0:?}")]
     Soft(Interpolation),
     #[error("the operator would have {0} rows or non-zeros, more than a 32-bit index can address")]
     TooLarge(usize),
@@ -100,6 +129,7 @@ pub fn patch_operator(mesh: &Mesh, graph: &Graph, params: &PatchParams) -> Resul
     let reach = match params.interpolation {
         Interpolation::Soft { .. } => params.radius,
         Interpolation::Barycentric => params.radius + 2.0 * mesh.mean_edge_length(),
+        Interpolation::Toolbox { reach, .. } => reach * params.radius,
     };
     let mut disks = all_disks(graph, mesh.n_vertices(), reach, true);
     if reach > params.radius {
@@ -125,6 +155,11 @@ fn check(p: &PatchParams) -> Result<(), PatchError> {
     } = p.interpolation
     {
         if !(sigma_rho > 0.0 && sigma_theta > 0.0 && (0.0..1.0).contains(&prune)) {
+            return Err(PatchError::Soft(p.interpolation));
+        }
+    }
+    if let Interpolation::Toolbox { fhs, fha, reach } = p.interpolation {
+        if !(fhs > 0.0 && fha > 0.0 && reach >= 1.0 && reach.is_finite()) {
             return Err(PatchError::Soft(p.interpolation));
         }
     }
@@ -172,6 +207,9 @@ pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<Pa
                     scratch,
                 ),
                 Interpolation::Barycentric => barycentric_rows(i as u32, members, rho, theta, params),
+                Interpolation::Toolbox { fhs, fha, .. } => {
+                    toolbox_rows(i as u32, members, rho, theta, &areas, params, (fhs, fha), scratch)
+                }
             }
         })
         .collect();
@@ -285,6 +323,126 @@ fn soft_rows(
                 }
             }
             rows.counts.push(count);
+        }
+    }
+    rows
+}
+
+/// Shares one unit among `log_w.len()` memberships given by their logarithms (a softmax).
+fn share(log_w: &mut [f64]) {
+    let top = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut total = 0.0;
+    for w in log_w.iter_mut() {
+        *w = (*w - top).exp();
+        total += *w;
+    }
+    for w in log_w.iter_mut() {
+        *w /= total;
+    }
+}
+
+/// The toolbox's rows of one centre. For disk vertex j at distance ρ and angle θ:
+/// - rings: log-memberships −log(1 + exp((ρ − m₀)/(fhs·m₀))) for the first ring (a sigmoid
+///   that holds the centre) and −((ρ − m_r)/(fhs·Δ))² for the others (m_r the ring centres,
+///   Δ the ring spacing), shared to sum 1, those at or below 1e-3 dropped. The sigmoid's tail
+///   falls off more slowly than the Gaussians', so vertices beyond about 1.2 ρ₀ go to the
+///   first ring, as in the toolbox;
+/// - rays: exp(−(d_t/ρ)²/fha) shared to sum 1, where d_t is the distance in the polar chart
+///   from j to ray t, the segment from the centre to ρ₀ along θ_t (the toolbox measures it by
+///   fast marching from the vertices its traced ray touches);
+/// - weight in bin (r, t): area · ring · ray. The centre takes none: the toolbox's rays
+///   never touch their own centre, so its angular memberships vanish.
+///
+/// Each bin then keeps the weights above 1 % of its largest and is normalised to sum 1.
+/// The products are formed as the toolbox forms them, in f32 with areas in its frame (below).
+#[allow(clippy::too_many_arguments)]
+fn toolbox_rows(
+    centre: u32,
+    members: &[u32],
+    rho: &[f64],
+    theta: &[f64],
+    areas: &[f64],
+    p: &PatchParams,
+    (fhs, fha): (f64, f64),
+    weights: &mut Vec<f64>,
+) -> Rows {
+    let (nr, nt) = (p.n_rho, p.n_theta);
+    let spacing = p.radius / nr as f64;
+    let first = 0.5 * spacing;
+    let m = members.len();
+    // Memberships per vertex: nr ring shares then nt ray shares, vertex-major.
+    weights.clear();
+    weights.resize((nr + nt) * m, 0.0);
+    for j in 0..m {
+        let w = &mut weights[(nr + nt) * j..(nr + nt) * (j + 1)];
+        if members[j] == centre {
+            continue; // all zero
+        }
+        let r = rho[j].max(TOOLBOX_FLOOR * p.radius);
+        let (ring, ray) = w.split_at_mut(nr);
+        let x = (r - first) / (fhs * first);
+        ring[0] = -(x.max(0.0) + (-x.abs()).exp().ln_1p()); // −log(1 + eˣ), stable
+        for (b, lw) in ring.iter_mut().enumerate().skip(1) {
+            let z = (r - (b as f64 + 0.5) * spacing) / (fhs * spacing);
+            *lw = -z * z;
+        }
+        share(ring);
+        for lw in ring.iter_mut() {
+            if *lw <= TOOLBOX_RING_KEEP {
+                *lw = 0.0;
+            }
+        }
+        for (t, lw) in ray.iter_mut().enumerate() {
+            let dt = crate::polar::angle_difference(theta[j], TAU * t as f64 / nt as f64);
+            let (along, across) = (r * dt.cos(), r * dt.sin().abs());
+            let d = if along <= 0.0 {
+                r
+            } else if along <= p.radius {
+                across
+            } else {
+                across.hypot(along - p.radius)
+            };
+            *lw = -(d / r).powi(2) / fha;
+        }
+        share(ray);
+    }
+    let mut rows = Rows {
+        counts: Vec::with_capacity(nr * nt),
+        entries: Vec::new(),
+        outside: 0,
+        skipped_points: 0,
+    };
+    // The toolbox multiplies in single precision on shapes scaled to unit diameter, where its
+    // radius is 0.01: a ray share that small underflows there and leaves its bin empty
+    // instead of filling it from a vertex half a turn away. Its frame is reproduced: areas in
+    // units of (100 ρ₀)², products in f32.
+    let frame = (TOOLBOX_FRAME_RADIUS / p.radius).powi(2);
+    let area: Vec<f32> = members
+        .iter()
+        .map(|&v| (areas[v as usize] * frame) as f32)
+        .collect();
+    let mut row: Vec<f32> = vec![0.0; m];
+    for b in 0..nr {
+        for t in 0..nt {
+            let mut max: f32 = 0.0;
+            for j in 0..m {
+                let w = &weights[(nr + nt) * j..(nr + nt) * (j + 1)];
+                row[j] = area[j] * w[b] as f32 * w[nr + t] as f32;
+                max = max.max(row[j]);
+            }
+            let cut = TOOLBOX_PRUNE as f32 * max;
+            let kept = |w: f32| w > 0.0 && w > cut;
+            let total: f64 = row.iter().copied().filter(|&w| kept(w)).map(f64::from).sum();
+            let before = rows.entries.len();
+            if total > 0.0 {
+                for j in 0..m {
+                    if kept(row[j]) {
+                        rows.entries
+                            .push((members[j], (f64::from(row[j]) / total) as f32));
+                    }
+                }
+            }
+            rows.counts.push((rows.entries.len() - before) as u32);
         }
     }
     rows
@@ -418,6 +576,69 @@ mod tests {
             }
             assert!(!op.truncated.is_empty(), "the plane has a boundary");
         }
+    }
+
+    #[test]
+    fn toolbox_rows_sum_to_one_or_are_empty_and_leave_out_the_centre() {
+        let mesh = bumpy_plane(20);
+        let graph = Graph::new(&mesh);
+        let p = PatchParams {
+            n_rho: 5,
+            n_theta: 16,
+            radius: 3.0,
+            interpolation: Interpolation::TOOLBOX,
+        };
+        let op = patch_operator(&mesh, &graph, &p).unwrap();
+        assert_eq!(op.n_rows, 400 * 80);
+        let sums = row_sums(&op);
+        assert!(sums.iter().all(|&s| s == 0.0 || (s - 1.0).abs() < 1e-5));
+        assert!(sums.iter().filter(|&&s| s > 0.0).count() > op.n_rows / 2);
+        for (row, w) in op.indptr.windows(2).enumerate() {
+            let cols = &op.indices[w[0] as usize..w[1] as usize];
+            assert!(cols.windows(2).all(|c| c[0] < c[1]));
+            assert!(!cols.contains(&((row / 80) as i32)), "row {row} holds its centre");
+        }
+    }
+
+    #[test]
+    fn toolbox_sends_the_rim_beyond_the_first_ring_and_marks_rays_by_distance() {
+        // One disk by hand: vertex 1 at 0.5 ρ₀ on ray 0, vertex 2 at 1.4 ρ₀ on ray 4 of 16,
+        // vertex 3 at 0.95 ρ₀ half-way between rays 8 and 9 (areas 0.1-1 at ρ₀ = 1).
+        let mesh = bumpy_plane(3);
+        let disks = Disks {
+            offsets: vec![0, 4, 4, 4, 4, 4, 4, 4, 4, 4],
+            vertices: vec![0, 1, 2, 3],
+            dist: vec![0.0, 0.5, 1.4, 0.95],
+            angle: vec![0.0, 0.0, TAU * 4.0 / 16.0, TAU * 8.5 / 16.0],
+            truncated: vec![],
+            empty: vec![],
+        };
+        let p = PatchParams {
+            n_rho: 5,
+            n_theta: 16,
+            radius: 1.0,
+            interpolation: Interpolation::TOOLBOX,
+        };
+        let op = from_disks(&mesh, &disks, &p).unwrap();
+        let row = |r: usize, t: usize| {
+            let w = &op.indptr[r * 16 + t..r * 16 + t + 2];
+            let (a, b) = (w[0] as usize, w[1] as usize);
+            op.indices[a..b]
+                .iter()
+                .copied()
+                .zip(op.data[a..b].iter().copied())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(row(2, 0), vec![(1, 1.0)]); // 0.5 ρ₀: the third ring
+        assert_eq!(row(0, 4), vec![(2, 1.0)]); // 1.4 ρ₀: the first ring, not the last
+        assert_eq!(row(4, 8).len(), 1);
+        assert_eq!(row(4, 9).len(), 1); // between two rays: both
+                                        // A bin more than a quarter turn from every vertex of its ring stays empty (the
+                                        // toolbox's product underflows in f32), and so does a ring no vertex reaches.
+        for t in [13, 14, 15, 0, 1, 2, 3, 4] {
+            assert!(row(4, t).is_empty(), "ray {t}: {:?}", row(4, t));
+        }
+        assert!((0..16).all(|t| row(1, t).is_empty()));
     }
 
     #[test]
