@@ -37,7 +37,8 @@ class Experiment:
     remeshed test); thesis: the thesis's exact-match accuracy (%); radius: the patch radius
     (fraction of the geodesic diameter) where it is not the default 1 %, precomputed into
     caches of its own (``cache/faust_r3`` for 3 %, and likewise for test_dataset); gv_basis:
-    the geometry vector's B-splines where they are not the thesis's 150 (``…_gv50``).
+    the geometry vector's B-splines where they are not the thesis's 150 (``…_gv50``);
+    interpolation: the patch operator's weights where they are not ``soft`` (``…_toolbox``).
     """
 
     id: str
@@ -55,6 +56,7 @@ class Experiment:
     why: str = ""  # what we think explains the gap to the thesis, where we have evidence
     radius: float | None = None
     gv_basis: int | None = None
+    interpolation: str | None = None
     # The thesis's Table 4.5 protocol: the row is the mean over ``test_sets`` test sets
     # (datasets.TOSCA_TEST_SETS) × ``repeats`` runs with seeds seed, seed + 1, …
     test_sets: int = 1
@@ -95,14 +97,16 @@ class Experiment:
         """The folder name under ``cache/`` of ``dataset`` precomputed for this row."""
         radius = "" if self.radius is None else f"_r{self.radius * 100:g}"
         gv = "" if self.gv_basis is None else f"_gv{self.gv_basis}"
-        return dataset + radius + gv
+        weights = "" if self.interpolation is None else f"_{self.interpolation}"
+        return dataset + radius + gv + weights
 
     def precompute(self, dataset: str, jobs: int) -> list[str]:
         """The precompute command line of ``dataset`` for this row (without extra options)."""
         out = ["--out", f"cache/{self.cache_name(dataset)}", "--jobs", str(jobs)]
         radius = [] if self.radius is None else ["--radius", f"{self.radius:g}"]
         gv = [] if self.gv_basis is None else ["--gv-basis", str(self.gv_basis)]
-        return ["precompute", dataset, *out, *radius, *gv]
+        weights = [] if self.interpolation is None else ["--interpolation", self.interpolation]
+        return ["precompute", dataset, *out, *radius, *gv, *weights]
 
 
 EXPERIMENTS: tuple[Experiment, ...] = (
@@ -169,6 +173,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "area); the training loss fell more slowly too (7.87 and 6.26 against 7.72 and 6.14). "
         "Its gap to the thesis is not the radius. Both epochs ran beside other trainings (3431 "
         "and 2286 s).",
+    ),
+    Experiment(
+        "t4.1-gcnn3-toolbox",
+        "4.1",
+        "GCNN3 on the toolbox's patch operator",
+        "train",
+        None,
+        config="gcnn3",
+        interpolation="toolbox",
+        note="not in the thesis: the weights of Masci et al.'s data-preparation toolbox, "
+        "docs/geometry.md",
     ),
     Experiment(
         "t4.1-full",
