@@ -201,6 +201,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "where it falls short, and more epochs at this setting are unlikely to close the gap.",
     ),
     Experiment(
+        "t4.1-full-toolbox",
+        "4.1",
+        "Full model on the toolbox's patch operator",
+        "train",
+        None,
+        config="full",
+        interpolation="toolbox",
+        note="not in the thesis: the weights of Masci et al.'s data-preparation toolbox, "
+        "docs/geometry.md",
+    ),
+    Experiment(
         "t4.1-full-zoomout",
         "4.1",
         "Full model + ZoomOut refinement",
