@@ -44,6 +44,7 @@ fn geometry(c: &mut Criterion) {
     for (name, interpolation) in [
         ("soft", Interpolation::SOFT),
         ("barycentric", Interpolation::Barycentric),
+        ("toolbox", Interpolation::TOOLBOX),
     ] {
         let params = PatchParams {
             n_rho: 5,
