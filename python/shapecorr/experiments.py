@@ -149,12 +149,14 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         60.27,
         config="gcnn3",
-        why="Trained 18 of the 100 epochs on 2 CPU cores, inputs standardised as for the full "
-        "model, spectra at unit area, lr 1e-3 throughout (configs/gcnn3.toml decays after 50): "
-        "7.79, 13.10, 22.09, 25.10, 31.54 and 32.98 % after epochs 3, 5, 8, 10, 15 and 18, "
-        "still rising about 0.7 points an epoch over 14-18 with the test loss near 3.1 and "
-        "training accuracy at 42.8 %. The first run, at unit diameter, had 20.65 % after 8 "
-        "(this one 22.09). At the same 18 epochs the complete model had 54.89 % (1 % radius, "
+        why="Trained 32 of the 100 epochs on 2 CPU cores, inputs standardised as for the full "
+        "model, spectra at unit area, lr 1e-3 throughout (configs/gcnn3.toml decays after 50), "
+        "on our soft patch operator: 7.79, 22.09, 32.98, 36.35 and 37.12 % after epochs 3, 8, "
+        "18, 23 and 32 (peak 38.42 after 31). It has levelled off, about 0.1 points an epoch "
+        "over 23-32, with the test loss flat near 2.9 and training accuracy at 53 %, so 100 "
+        "epochs at this rate would not reach 60.27 %. On the patch operator of Masci et al.'s "
+        "own toolbox (t4.1-gcnn3-toolbox) the same network learns several times faster: 20.37 "
+        "against 7.79 % after 3 epochs. The complete model had 54.89 % after 18 (1 % radius, "
         "unit diameter). On raw geometry vectors GCNN3 had 15.37 % after 12; with dropout 0.5 "
         "before each GC layer, which Masci et al.'s network does not have, 0.44 % after 6.",
     ),
@@ -184,6 +186,13 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the weights of Masci et al.'s data-preparation toolbox, "
         "docs/geometry.md",
+        why="The toolbox's operator (disks marched to 1.5 radii, each vertex shared among "
+        "rings and rays, the first ring filled from 1.2-1.5 radii by its sigmoid's tail, the "
+        "centre left out; docs/geometry.md) instead of our soft one, same config, seed and "
+        "unit-area spectra as t4.1-gcnn3: 3.68, 11.91 and 20.37 % after epochs 1-3 against "
+        "0.62, 3.00 and 7.79 %; the soft run needed 8 epochs for 20 %. Training loss 7.14, "
+        "5.11, 4.09 against 7.72, 6.14, 5.22. Only 48.6 % are within 0.05 √area (mean error "
+        "0.256): after 3 epochs many points still land far off. 348-422 s per epoch.",
     ),
     Experiment(
         "t4.1-full",
