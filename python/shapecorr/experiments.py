@@ -219,6 +219,11 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the weights of Masci et al.'s data-preparation toolbox, "
         "docs/geometry.md",
+        why="The toolbox's operator at the thesis's 1 % (docs/geometry.md) instead of our soft "
+        "one, config and seed of t4.1-full, spectra at unit area: 40.08 and 49.81 % after "
+        "epochs 1-2, against 35.40 and 41.99 % on the soft operator at 1 % (t4.1-full, unit "
+        "diameter) and 37.68 and 46.39 % at 3 % (t4.1-full-r3, unit area); 88.2 % within "
+        "0.05 √area. 452-570 s per epoch.",
     ),
     Experiment(
         "t4.1-full-zoomout",
