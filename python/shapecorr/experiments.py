@@ -220,10 +220,13 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         note="not in the thesis: the weights of Masci et al.'s data-preparation toolbox, "
         "docs/geometry.md",
         why="The toolbox's operator at the thesis's 1 % (docs/geometry.md) instead of our soft "
-        "one, config and seed of t4.1-full, spectra at unit area: 40.08 and 49.81 % after "
-        "epochs 1-2, against 35.40 and 41.99 % on the soft operator at 1 % (t4.1-full, unit "
-        "diameter) and 37.68 and 46.39 % at 3 % (t4.1-full-r3, unit area); 88.2 % within "
-        "0.05 √area. 452-570 s per epoch.",
+        "one, config and seed of t4.1-full, spectra at unit area: 40.08, 49.81, 55.38, 58.78 "
+        "and 61.43 % after epochs 1-5, ahead at every epoch of the soft operator at 3 % "
+        "(t4.1-full-r3, unit area: 37.68, 46.39, 51.05, 55.16, 57.62; 72.43 after 18) and at "
+        "1 % (t4.1-full, unit diameter: 35.40, 41.99, 45.35, 47.28, 47.50), with a third of the "
+        "3 % operator's entries and 452-570 s per epoch (3 %: 1100-1280 s). Stopped by SIGTERM "
+        "after 5 of the 100 epochs; whether it passes the thesis's 73.61 % after 18 is not "
+        "measured yet.",
     ),
     Experiment(
         "t4.1-full-zoomout",
