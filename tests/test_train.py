@@ -173,17 +173,27 @@ def test_a_signal_stops_the_run_at_its_next_checkpoint_and_resume_finishes_it(ca
         assert torch.equal(a[k], b[k]), k
 
 
-def test_a_second_signal_is_not_held_back():
-    before = signal.getsignal(signal.SIGINT)
-    with StopAtCheckpoint(lambda m: None) as stop:
-        assert not stop()
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(0.01)  # the handler runs in the main thread between bytecodes
-        assert stop() and stop.exit_code == 130
-        with pytest.raises(KeyboardInterrupt):
+def test_a_second_signal_is_not_held_back_and_an_ignored_one_stays_ignored():
+    """Run as a background job, SIGINT starts out ignored: set Python's own handler first."""
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with StopAtCheckpoint(lambda m: None) as stop:
+            assert not stop()
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs in the main thread between bytecodes
+            assert stop() and stop.exit_code == 130
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.01)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with StopAtCheckpoint(lambda m: None) as stop:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.01)
-    assert signal.getsignal(signal.SIGINT) is before
+            assert not stop()
+    finally:
+        signal.signal(signal.SIGINT, outer)
 
 
 def test_shapecorr_train_stops_at_a_checkpoint_on_sigterm(cache_dir, tmp_path):

@@ -20,8 +20,8 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 class StopAtCheckpoint:
     """Context manager: inside it, the first SIGINT or SIGTERM sets :attr:`signum` instead of
     stopping the process, and ``log`` says so. Calling the object asks whether a stop was
-    requested. Outside the main thread, where Python cannot install handlers, it does nothing
-    and never requests a stop."""
+    requested. A signal already ignored stays ignored. Outside the main thread, where Python
+    cannot install handlers, it does nothing and never requests a stop."""
 
     def __init__(self, log: Callable[[str], None], what: str = "the epoch"):
         self.log = log
@@ -53,7 +53,10 @@ class StopAtCheckpoint:
 
     def __enter__(self) -> StopAtCheckpoint:
         if threading.current_thread() is threading.main_thread():
-            self._previous = {s: signal.signal(s, self._handle) for s in SIGNALS}
+            for s in SIGNALS:
+                # A signal the process ignores (SIGINT in a background job) stays ignored.
+                if signal.getsignal(s) is not signal.SIG_IGN:
+                    self._previous[s] = signal.signal(s, self._handle)
         return self
 
     def __exit__(self, *exc) -> None:
