@@ -614,6 +614,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         note="the model of t4.1-full-r3",
     ),
     Experiment(
+        "remesh-full-toolbox",
+        "remesh",
+        "Full model on the toolbox's patch operator, tested on FAUST_5k",
+        "train",
+        None,
+        config="full",
+        test_dataset="faust_5k",
+        interpolation="toolbox",
+        note="the model of t4.1-full-toolbox",
+    ),
+    Experiment(
         "remesh-forest",
         "remesh",
         "Random forest, tested on FAUST_5k",
