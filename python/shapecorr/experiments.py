@@ -226,7 +226,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "epoch 11 (68.83 against 69.95 after 15) and gains less from the decay (70.41 against "
         "72.38 after 16); at 1 % on the soft operator (t4.1-full, unit diameter) 54.89 after 18. "
         "Its operator has a third of the 3 % one's entries, and an epoch took 440-520 s "
-        "(622 for the first, beside two jobs at nice 19) against 845-1280. Training accuracy "
+        "(622 for the first, beside a precompute at nice 19) against 845-1280. Training accuracy "
         "reached 94.8 %: the unseen test subjects are where it falls short, as in the soft "
         "runs.",
     ),
