@@ -220,15 +220,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         note="not in the thesis: the weights of Masci et al.'s data-preparation toolbox, "
         "docs/geometry.md",
         why="The toolbox's operator at the thesis's 1 % (docs/geometry.md) instead of our soft "
-        "one, config and seed of t4.1-full, spectra at unit area, 16 of the 100 epochs on 2 CPU "
+        "one, config and seed of t4.1-full, spectra at unit area, 18 of the 100 epochs on 2 CPU "
         "cores (lr / 10 after 15). It leads the soft operator at 3 % (t4.1-full-r3) over epochs "
         "1-10 (61.43 against 57.62 % after 5, 67.23 against 66.02 after 10), falls behind from "
-        "epoch 11 (68.83 against 69.95 after 15) and gains less from the decay (70.41 against "
-        "72.38 after 16); at 1 % on the soft operator (t4.1-full, unit diameter) 54.89 after 18. "
-        "Its operator has a third of the 3 % one's entries, and an epoch took 440-520 s "
-        "(622 for the first, beside a precompute at nice 19) against 845-1280. Training accuracy "
-        "reached 94.8 %: the unseen test subjects are where it falls short, as in the soft "
-        "runs.",
+        "epoch 11 (68.83 against 69.95 after 15) and gains less from the decay (70.41, 70.29, "
+        "70.42 after 16-18 against 72.38, 72.60, 72.43); at 1 % on the soft operator "
+        "(t4.1-full, unit diameter) 54.89 after 18. Its operator has a third of the 3 % one's "
+        "entries, and an epoch took 440-523 s (622 for the first, beside a precompute at nice "
+        "19) against 845-1280. Training accuracy reached 95.4 %: the unseen test subjects are "
+        "where it falls short, as in the soft runs.",
     ),
     Experiment(
         "t4.1-full-zoomout",
@@ -625,9 +625,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         test_dataset="faust_5k",
         interpolation="toolbox",
         note="the model of t4.1-full-toolbox",
-        why="16 epochs; the 3 % soft model after 18 has 13.84 % here and the 1 % soft one "
-        "9.88 %: on the toolbox's operator the model keeps no more of its accuracy under "
-        "remeshing (remesh-full says why the geometry vector and SHOT change).",
+        why="18 epochs (9.79 % after 16); the 3 % soft model after 18 has 13.84 % here and the "
+        "1 % soft one 9.88 %: on the toolbox's operator the model keeps no more of its "
+        "accuracy under remeshing (remesh-full says why the geometry vector and SHOT change).",
     ),
     Experiment(
         "remesh-forest",
