@@ -235,6 +235,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "where it falls short, as in the soft runs.",
     ),
     Experiment(
+        "t4.1-full-toolbox-r2",
+        "4.1",
+        "Full model on the toolbox's patch operator, patch radius 2 % of the diameter",
+        "train",
+        None,
+        config="full",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
+        "thesis's 1 % radius",
+    ),
+    Experiment(
         "t4.1-full-zoomout",
         "4.1",
         "Full model + ZoomOut refinement",
