@@ -246,13 +246,14 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
         "thesis's 1 % radius",
         why="The toolbox's operator at 2 % (it marches to 3 %), config and seed of "
-        "t4.1-full-toolbox, spectra at unit area, stopped after 12 of 18 planned epochs, "
+        "t4.1-full-toolbox, spectra at unit area, stopped after 14 of 18 planned epochs, "
         "before the decay after 15 (so lr 1e-3 throughout). Level with the toolbox at 1 % "
         "through epoch 4 (58.68 against 58.78 %), ahead from 5: 71.61 against 67.23 after "
-        "10, 72.03 against 68.02 after 12; the soft operator at 3 % (t4.1-full-r3) had 68.69 "
-        "after 12 and 72.43 after 18, the decay adding 2.4 points. Still rising (test loss "
-        "0.93 and falling), 1.58 points below the thesis's 73.61 %, training accuracy 92.8 %. "
-        "Its operator has 1.30 M entries per shape (1 %: 0.61 M); 499-693 s an epoch.",
+        "10, 73.75 after 13, 74.24 against 69.19 after 14, 0.63 points above the thesis; the "
+        "soft operator at 3 % (t4.1-full-r3) had 70.06 after 14 and 72.43 after 18, the "
+        "decay adding 2.4 points. Still rising (test loss 0.84 and falling), training "
+        "accuracy 94.0 %. Its operator has 1.30 M entries per shape (1 %: 0.61 M); 474-693 s "
+        "an epoch.",
     ),
     Experiment(
         "t4.1-full-zoomout",
