@@ -655,6 +655,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "accuracy under remeshing (remesh-full says why the geometry vector and SHOT change).",
     ),
     Experiment(
+        "remesh-full-toolbox-r2",
+        "remesh",
+        "Full model on the toolbox's patch operator at 2 %, tested on FAUST_5k",
+        "train",
+        None,
+        config="full",
+        test_dataset="faust_5k",
+        radius=0.02,
+        interpolation="toolbox",
+        note="the model of t4.1-full-toolbox-r2",
+    ),
+    Experiment(
         "remesh-forest",
         "remesh",
         "Random forest, tested on FAUST_5k",
