@@ -245,15 +245,14 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
         "thesis's 1 % radius",
-        why="The toolbox's operator at 2 % (it marches to 3 %), config and seed of "
-        "t4.1-full-toolbox, spectra at unit area, stopped after 14 of 18 planned epochs, "
-        "before the decay after 15 (so lr 1e-3 throughout). Level with the toolbox at 1 % "
-        "through epoch 4 (58.68 against 58.78 %), ahead from 5: 71.61 against 67.23 after "
-        "10, 73.75 after 13, 74.24 against 69.19 after 14, 0.63 points above the thesis; the "
-        "soft operator at 3 % (t4.1-full-r3) had 70.06 after 14 and 72.43 after 18, the "
-        "decay adding 2.4 points. Still rising (test loss 0.84 and falling), training "
-        "accuracy 94.0 %. Its operator has 1.30 M entries per shape (1 %: 0.61 M); 474-693 s "
-        "an epoch.",
+        why="The toolbox's operator at 2 % (it marches to 3 %), config, seed and schedule of "
+        "t4.1-full-toolbox (lr ÷ 10 after 15), spectra at unit area, 18 of 100 epochs. Behind "
+        "the toolbox at 1 % over epochs 1-4 (58.68 against 58.78 % after 4), ahead from 5: "
+        "71.61 against 67.23 after 10, 74.24 against 69.19 after 14, 75.95 against 70.42 "
+        "after 18, 2.34 points above the thesis (first above it after 13: 73.75); the soft "
+        "operator at 3 % (t4.1-full-r3) had 72.43 after 18. The decay added 1.6 points at "
+        "once and nothing after; test loss levelled at 0.79, training accuracy 96.9 %. Its "
+        "operator has 1.30 M entries per shape (1 %: 0.61 M); 470-693 s an epoch.",
     ),
     Experiment(
         "t4.1-full-zoomout",
