@@ -664,7 +664,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         radius=0.02,
         interpolation="toolbox",
         note="the model of t4.1-full-toolbox-r2",
-        why="18 epochs; 3.2 points above the 1 % toolbox model here (9.80 %) but 1.1 below the "
+        why="18 epochs; 3.0 points above the 1 % toolbox model here (9.80 %) but 1.1 below the "
         "3 % soft one (13.84 %), though 3.5 points above it on the registrations: the wider "
         "toolbox disk helps less under remeshing (remesh-full says why the geometry vector "
         "and SHOT change).",
