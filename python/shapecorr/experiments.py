@@ -156,7 +156,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "over 23-32, with the test loss flat near 2.9 and training accuracy at 53 %, so 100 "
         "epochs at this rate would not reach 60.27 %. On the patch operator of Masci et al.'s "
         "own toolbox (t4.1-gcnn3-toolbox) the same network learns several times faster and "
-        "has 52.16 % after 17 epochs (this run: 31.57 after 17). The complete model had "
+        "has 54.62 % after 27 epochs (this run: 36.58 after 27). The complete model had "
         "54.89 % after 18 (1 % radius, unit diameter). On raw geometry vectors GCNN3 had "
         "15.37 % after 12; with dropout 0.5 before each GC layer, which Masci et al.'s network "
         "does not have, 0.44 % after 6.",
@@ -190,12 +190,13 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         why="The toolbox's operator (disks marched to 1.5 radii, each vertex shared among "
         "rings and rays, the first ring filled from 1.2-1.5 radii by its sigmoid's tail, the "
         "centre left out; docs/geometry.md) instead of our soft one, same config, seed and "
-        "unit-area spectra as t4.1-gcnn3, 17 of the 100 epochs at lr 1e-3: 20.37, 33.02, "
-        "45.58, 50.92 and 52.16 % after epochs 3, 5, 10, 15 and 17 against 7.79, 13.10, "
-        "25.10, 31.54 and 31.57 % on the soft operator, which had 37.12 after 32; this run "
-        "passed that after 7 (40.09). Still rising, about 0.8 points an epoch over 12-17, "
-        "test loss 2.09 and falling, training accuracy 68.6 %. 8.11 points below the thesis's "
-        "60.27 %; the complete model on the same operator had 70.42 after 18. 313-402 s per "
+        "unit-area spectra as t4.1-gcnn3, 27 of the 100 epochs at lr 1e-3: 20.37, 33.02, "
+        "45.58, 52.16 and 54.62 % after epochs 3, 5, 10, 17 and 27 against 7.79, 13.10, "
+        "25.10, 31.57 and 36.58 % on the soft operator, which had 37.12 after 32; this run "
+        "passed that after 7 (40.09). Levelled off: 0.8 points an epoch over 12-17, 0.25 over "
+        "17-27 (peak 55.14 after 25), test loss up from 2.05 after 22 to 2.20, training "
+        "accuracy 77.6 %. 5.65 points below the thesis's 60.27 %, before the config's decay "
+        "after 50; the complete model on the same operator had 70.42 after 18. 283-402 s per "
         "epoch.",
     ),
     Experiment(
