@@ -200,6 +200,21 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "epoch.",
     ),
     Experiment(
+        "t4.1-gcnn3-toolbox-r2",
+        "4.1",
+        "GCNN3 on the toolbox's patch operator, patch radius 2 % of the diameter",
+        "train",
+        None,
+        config="gcnn3",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
+        "thesis's 1 % radius",
+        why="The radius that lifted the complete model by 5.5 points on this operator "
+        "(t4.1-full-toolbox-r2), given to GCNN3: same config, seed and unit-area spectra as "
+        "t4.1-gcnn3-toolbox, trained on 2 CPU cores.",
+    ),
+    Experiment(
         "t4.1-full",
         "4.1",
         "Our method (full model)",
