@@ -212,7 +212,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "thesis's 1 % radius",
         why="The radius that lifted the complete model by 5.5 points on this operator "
         "(t4.1-full-toolbox-r2), given to GCNN3: same config, seed and unit-area spectra as "
-        "t4.1-gcnn3-toolbox, trained on 2 CPU cores.",
+        "t4.1-gcnn3-toolbox, 16 of the 100 epochs at lr 1e-3 on 2 CPU cores. It does not "
+        "close the gap: 13.64, 26.76, 44.78, 49.61 and 51.80 % after epochs 3, 5, 10, 13 and "
+        "16 against 20.37, 33.02, 45.58, 49.61 and 51.22 % at 1 %. It makes fewer large "
+        "errors: 86.8 % within 0.05 √area and mean error 0.065 against 78.1 % and 0.090 at "
+        "1 % after 17, test loss 1.98 against 2.13 after 16. 8.47 points below the thesis's "
+        "60.27 %; 335-516 s per epoch.",
     ),
     Experiment(
         "t4.1-full",
