@@ -264,23 +264,33 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
 
 
 def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epochs(tmp_path):
-    full = tmp_path / "t4.1-full"
-    full.mkdir()
-    log = [{"epoch": e, "test_accuracy": a} for e, a in [(1, 0.30), (2, 0.40), (3, 0.45)]]
-    cache.write_atomic_csv(full / "metrics.csv", log)
+    def record(exp_id, accuracies):
+        (tmp_path / exp_id).mkdir()
+        log = [{"epoch": e, "test_accuracy": a} for e, a in enumerate(accuracies, 1)]
+        cache.write_atomic_csv(tmp_path / exp_id / "metrics.csv", log)
+
+    record("t4.1-full", [0.30, 0.40, 0.45])
+    record("t4.1-full-toolbox-r2", [0.50, 0.60, 0.65])
     no_md = experiments.select("t4.2-no-md")[0]
 
     def result(epochs):
         return report.Result(35.0, 80.0, 0.1, None, {"epochs_run": epochs}, "area")
 
-    complete_log = report._complete_model_log(tmp_path)
-    note = report._complete_model_at_same_epochs(no_md, result(2), complete_log)
-    assert "after the same 2 epochs the complete model had 40.00 %" in note
-    assert "-5.00 points" in note
+    note = report._complete_model_at_same_epochs(no_md, result(2), tmp_path)
+    assert "after the same 2 epochs the complete model on the same operator (t4.1-full)" in note
+    assert "had 40.00 %" in note and "-5.00 points" in note
+    # An ablation on another operator is set beside the complete model on that operator.
+    no_md_r2 = experiments.select("t4.2-no-md-toolbox-r2")[0]
+    assert experiments.complete_model(no_md_r2).id == "t4.1-full-toolbox-r2"
+    note = report._complete_model_at_same_epochs(no_md_r2, result(2), tmp_path)
+    assert "(t4.1-full-toolbox-r2) had 60.00 %" in note and "-25.00 points" in note
     # Not for a row trained as long as the complete model's log, nor for the complete model.
-    assert report._complete_model_at_same_epochs(no_md, result(3), complete_log) == ""
+    assert report._complete_model_at_same_epochs(no_md, result(3), tmp_path) == ""
     complete = experiments.select("t4.1-full")[0]
-    assert report._complete_model_at_same_epochs(complete, result(2), complete_log) == ""
-    # Nor before the complete model is recorded.
+    assert report._complete_model_at_same_epochs(complete, result(2), tmp_path) == ""
+    # Nor before the complete model on that operator is recorded, nor where none is listed.
     assert report._complete_model_log(tmp_path / "none") is None
-    assert report._complete_model_at_same_epochs(no_md, result(2), None) == ""
+    assert report._complete_model_at_same_epochs(no_md, result(2), tmp_path / "none") == ""
+    gv50 = experiments.Experiment("z", "4.3", "r", "train", None, "gc1", gv_basis=50)
+    assert experiments.complete_model(gv50) is None
+    assert report._complete_model_at_same_epochs(gv50, result(2), tmp_path) == ""

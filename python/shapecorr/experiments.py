@@ -370,6 +370,31 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         60.89,
         config="no_concat_no_multiple_descriptors",
     ),
+    Experiment(
+        "t4.2-full-toolbox-r2",
+        "4.2",
+        "Complete model on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="full",
+        radius=0.02,
+        interpolation="toolbox",
+        same_as="t4.1-full-toolbox-r2",
+        note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
+        "thesis's 1 % radius; the operator the rows below are trained on",
+    ),
+    Experiment(
+        "t4.2-no-md-toolbox-r2",
+        "4.2",
+        "No multiple descriptors on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="no_multiple_descriptors",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the ablation on the operator where the complete model "
+        "passes the thesis",
+    ),
     # Table 4.3: architecture
     Experiment(
         "t4.3-full",
@@ -730,6 +755,24 @@ def select(key: str) -> list[Experiment]:
         ids = ", ".join(e.id for e in EXPERIMENTS)
         raise KeyError(f"no experiment or table {key!r}; tables {', '.join(TABLES)}; ids {ids}")
     return chosen
+
+
+def complete_model(exp: Experiment) -> Experiment | None:
+    """The complete model (config ``full``, Table 4.1) trained on the same precomputed data
+    as ``exp`` (same dataset, radius, geometry vector and patch weights, so the same
+    ``cache_name``): the row an ablation on that operator is set beside. None where no such
+    row is listed."""
+    for e in EXPERIMENTS:
+        plain = not (e.same_as or e.refine or e.test_dataset or e.options or e.protocol)
+        if (
+            e.table == "4.1"
+            and e.method == "train"
+            and e.config == "full"
+            and plain
+            and e.cache_name(e.dataset) == exp.cache_name(exp.dataset)
+        ):
+            return e
+    return None
 
 
 def _configured_epochs(config: str) -> int:

@@ -87,31 +87,34 @@ def _row_status(exp: experiments.Experiment, r: Result | None, link: str) -> str
 ABLATION_TABLES = ("4.2", "4.3")
 
 
-def _complete_model_log(results: Path) -> list[dict] | None:
-    """The recorded complete model's per-epoch metrics (``t4.1-full/metrics.csv``), or None
-    when it has not been recorded."""
-    path = results / "t4.1-full" / "metrics.csv"
+def _complete_model_log(results: Path, exp_id: str = "t4.1-full") -> list[dict] | None:
+    """A recorded complete model's per-epoch metrics (``RESULTS/ID/metrics.csv``; by default
+    t4.1-full's, the thesis's setting), or None when it has not been recorded."""
+    path = results / exp_id / "metrics.csv"
     return experiments.metrics_log(path) if path.is_file() else None
 
 
 def _complete_model_at_same_epochs(
-    exp: experiments.Experiment, r: Result | None, complete_log: list[dict] | None
+    exp: experiments.Experiment, r: Result | None, results: Path
 ) -> str:
-    """For an ablation trained for fewer epochs than the complete model's record: the
-    complete model's test accuracy after the same number of epochs (from its per-epoch log,
-    :func:`_complete_model_log`), the fair comparison for a shortened run; '' where it does
-    not apply."""
+    """For an ablation trained for fewer epochs than the complete model on the same
+    operator (:func:`shapecorr.experiments.complete_model`): that model's test accuracy
+    after the same number of epochs (from its recorded per-epoch log), the fair comparison
+    for a shortened run; '' where it does not apply."""
     if r is None or exp.table not in ABLATION_TABLES or exp.same_as or "epochs_run" not in r.run:
         return ""
+    complete = experiments.complete_model(exp)
+    if complete is None or complete.id == exp.id:
+        return ""
     n = int(r.run["epochs_run"])
-    rows = complete_log or []
+    rows = _complete_model_log(results, complete.id) or []
     if n >= len(rows):
         return ""
     acc = 100 * float(rows[n - 1]["test_accuracy"])
     return (
-        f"after the same {n} epochs the complete model had {acc:.2f} %, so this row is "
-        f"{r.accuracy - acc:+.2f} points from it: the comparison that holds while both are "
-        "shortened."
+        f"after the same {n} epochs the complete model on the same operator "
+        f"({complete.id}) had {acc:.2f} %, so this row is {r.accuracy - acc:+.2f} points "
+        "from it: the comparison that holds while both are shortened."
     )
 
 
@@ -162,7 +165,7 @@ def write(results: str | os.PathLike = "docs/results", out: str | os.PathLike | 
             )
             if exp.why and r is not None:
                 whys.append(f"- {exp.row}: {exp.why}")
-            same = _complete_model_at_same_epochs(exp, r, complete_log)
+            same = _complete_model_at_same_epochs(exp, r, results)
             if same:
                 whys.append(f"- {exp.row}: {same}")
             if r is not None:
