@@ -394,6 +394,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
+        why="The geometry vector alone (150-d) on the operator of t4.1-full-toolbox-r2, config "
+        "and seed of t4.2-no-md, unit-area spectra, 8 of 100 epochs at lr 1e-3 on 2 CPU cores: "
+        "5.54, 25.37, 36.63, 43.23 and 44.49 % after epochs 1, 3, 5, 7 and 8 against 38.58, "
+        "54.73, 63.24, 67.83 and 68.77 % for the complete model; the gap narrows (33.0 points "
+        "after 1, 26.6 after 5, 24.3 after 8), where the thesis has 4.05 after 100. Ahead of "
+        "GCNN3 on the same input and operator at every epoch (40.57 after 8): the thesis's "
+        "combined layers and concatenation are worth 3.9-11.7 points to this input so far, "
+        "SHOT and HKS 24.3-34.5. Still rising, 1.3 points over epoch 8; training accuracy "
+        "56.5 %. 589-686 s per epoch.",
     ),
     # Table 4.3: architecture
     Experiment(

@@ -111,10 +111,14 @@ def _complete_model_at_same_epochs(
     if n >= len(rows):
         return ""
     acc = 100 * float(rows[n - 1]["test_accuracy"])
+    other = load_result(results / complete.id)
+    scale = ""
+    if other is not None and other.spectral_scale != r.spectral_scale:
+        scale = f", spectra at unit {other.spectral_scale} (this row: unit {r.spectral_scale})"
     return (
         f"after the same {n} epochs the complete model on the same operator "
-        f"({complete.id}) had {acc:.2f} %, so this row is {r.accuracy - acc:+.2f} points "
-        "from it: the comparison that holds while both are shortened."
+        f"({complete.id}{scale}) had {acc:.2f} %, so this row is {r.accuracy - acc:+.2f} "
+        "points from it: the comparison that holds while both are shortened."
     )
 
 
