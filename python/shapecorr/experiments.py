@@ -377,8 +377,6 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "train",
         None,
         config="full",
-        radius=0.02,
-        interpolation="toolbox",
         same_as="t4.1-full-toolbox-r2",
         note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
         "thesis's 1 % radius; the operator the rows below are trained on",
