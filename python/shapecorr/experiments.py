@@ -402,6 +402,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "SHOT and HKS 24.3-34.5. Still rising, 1.3 points over epoch 8; training accuracy "
         "56.5 %. 589-686 s per epoch.",
     ),
+    Experiment(
+        "t4.2-no-concat-toolbox-r2",
+        "4.2",
+        "No concatenating layer on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="no_concat",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the ablation on the operator where the complete model "
+        "passes the thesis",
+    ),
     # Table 4.3: architecture
     Experiment(
         "t4.3-full",
