@@ -413,6 +413,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
+        why="The three combined GC layers without the concatenating layer, on the operator of "
+        "t4.1-full-toolbox-r2, config and seed of t4.2-no-concat, unit-area spectra, 10 of 100 "
+        "epochs at lr 1e-3 on 2 CPU cores: 2.08, 10.88, 46.51, 63.30 and 67.42 % after epochs "
+        "1, 2, 5, 8 and 10 against 38.58, 48.58, 63.24, 68.77 and 71.61 % for the complete "
+        "model. It starts slowly, as on the soft 1 % operator (the concatenation carries the "
+        "early accuracy), then closes the gap: 37.7 points after 2, 16.7 after 5, 4.2 after "
+        "10, where the thesis has 6.13 after 100. After 8 epochs it is 18.8 points ahead of "
+        "the geometry vector alone (44.49), where the thesis ranks it 2.08 below; here SHOT "
+        "and HKS matter more than the concatenation. 97.9 % within 0.05 √area and a mean "
+        "error of 0.0142, against 97.3 % and 0.0187 for the complete model after 18. Still "
+        "rising, 1.4 points over epoch 10; training accuracy (with dropout) 64.5 %. 604-715 s "
+        "per epoch.",
     ),
     # Table 4.3: architecture
     Experiment(
