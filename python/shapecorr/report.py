@@ -104,7 +104,7 @@ def _complete_model_at_same_epochs(
     if r is None or exp.table not in ABLATION_TABLES or exp.same_as or "epochs_run" not in r.run:
         return ""
     complete = experiments.complete_model(exp)
-    if complete is None:  # a Table 4.1 row, never an ablation itself
+    if complete is None:  # no complete model is listed on this operator
         return ""
     n = int(r.run["epochs_run"])
     rows = _complete_model_log(results, complete.id) or []
