@@ -426,6 +426,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "rising, 1.4 points over epoch 10; training accuracy (with dropout) 64.5 %. 604-715 s "
         "per epoch.",
     ),
+    Experiment(
+        "t4.2-no-both-toolbox-r2",
+        "4.2",
+        "No concatenating layer & multiple descriptors on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="no_concat_no_multiple_descriptors",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the ablation on the operator where the complete model "
+        "passes the thesis",
+    ),
     # Table 4.3: architecture
     Experiment(
         "t4.3-full",
