@@ -437,6 +437,19 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
+        why="The geometry vector alone (150-d) through three combined GC layers without the "
+        "concatenating layer, on the operator of t4.1-full-toolbox-r2, config and seed of "
+        "t4.2-no-both, unit-area spectra, 10 of 100 epochs at lr 1e-3 on 2 CPU cores: 1.42, "
+        "6.88, 30.57, 43.65 and 46.95 % after epochs 1, 2, 5, 8 and 10 against 38.58, 48.58, "
+        "63.24, 68.77 and 71.61 % for the complete model (24.7 points behind after 10; the "
+        "thesis has 12.72 after 100). GCNN3 on the same input and operator, which also has no "
+        "concatenation, is 0.4-4.0 points behind at every epoch (44.78 after 10), as in the "
+        "thesis (60.27 against 60.89). After 8 epochs the concatenation adds 0.8 points to the "
+        "geometry vector alone (44.49) and 5.5 to the full input (68.77 against 63.30), where "
+        "the thesis has 8.67 and 6.13 after 100; SHOT and HKS add 19.7 without it and 24.3 "
+        "with it (thesis: 6.59 and 4.05). 87.5 % within 0.05 √area, mean "
+        "error 0.078. Still rising, 1.3 points over epoch 10; training accuracy (with "
+        "dropout) 47.5 %. 512-608 s per epoch.",
     ),
     # Table 4.3: architecture
     Experiment(
