@@ -495,9 +495,10 @@ def plot_curves(
     (normaliser,) = normalisers
     fig = Figure(figsize=(6, 4.5), dpi=120)
     ax = fig.add_subplot()
-    for name, ev in evaluations.items():
+    for i, (name, ev) in enumerate(evaluations.items()):
         label = f"{name} (mean {ev.pooled_mean_error:.3g})"
-        ax.plot(ev.thresholds, 100 * ev.pooled_curve, label=label, lw=1.8)
+        style = ("-", "--", ":")[i // 10 % 3]  # the colour cycle repeats after 10
+        ax.plot(ev.thresholds, 100 * ev.pooled_curve, style, label=label, lw=1.8)
     symmetric = any(e.symmetric for e in evaluations.values())
     xlabel = _AXIS_LABELS.get(normaliser, f"geodesic error / {normaliser}")
     ax.set_xlabel(xlabel + (" (symmetry-aware)" if symmetric else ""))
@@ -505,10 +506,10 @@ def plot_curves(
     ax.set_ylim(0, 100)
     ax.set_xlim(left=0)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize="small")
+    # Below the axes, not over the curves: a table's plot has up to a dozen long labels.
+    ax.legend(loc="upper left", bbox_to_anchor=(0, -0.14), fontsize="small", frameon=False)
     if title:
         ax.set_title(title)
-    fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png")
+    fig.savefig(buf, format="png", bbox_inches="tight")  # the canvas grows to hold the legend
     write_atomic_bytes(Path(path_png), buf.getvalue())
