@@ -506,7 +506,7 @@ def plot_curves(
     ax.set_ylim(0, 100)
     ax.set_xlim(left=0)
     ax.grid(alpha=0.3)
-    # Below the axes, not over the curves: a table's plot has up to a dozen long labels.
+    # Below the axes, not over the curves: a table's plot has more than a dozen long labels.
     ax.legend(loc="upper left", bbox_to_anchor=(0, -0.14), fontsize="small", frameon=False)
     if title:
         ax.set_title(title)
