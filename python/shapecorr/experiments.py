@@ -499,6 +499,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "against 85.8 % within 0.05 √area; 1.8 times the time per epoch (about 870 s on 2 "
         "cores). One GC layer gains less from the wider disk than three do (docs/training.md).",
     ),
+    Experiment(
+        "t4.3-gc1-toolbox-r2",
+        "4.3",
+        "1 combined GC layer on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="gc1",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the ablation on the operator where the complete model "
+        "passes the thesis",
+    ),
     Experiment("t4.3-input-linear", "4.3", "Input linear layer", "train", 73.59, "input_linear"),
     Experiment(
         "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
