@@ -500,6 +500,17 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "cores). One GC layer gains less from the wider disk than three do (docs/training.md).",
     ),
     Experiment(
+        "t4.3-full-toolbox-r2",
+        "4.3",
+        "Complete model on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="full",
+        same_as="t4.1-full-toolbox-r2",
+        note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
+        "thesis's 1 % radius; the operator the next row is trained on",
+    ),
+    Experiment(
         "t4.3-gc1-toolbox-r2",
         "4.3",
         "1 combined GC layer on the toolbox's patch operator at 2 %",
@@ -510,6 +521,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
+        why="The complete model without its second and third combined GC layers, on the "
+        "operator of t4.1-full-toolbox-r2, config and seed of t4.3-gc1, unit-area spectra, 12 "
+        "of 100 epochs at lr 1e-3 on 2 CPU cores: 37.84, 47.22, 58.40, 63.90 and 64.59 % after "
+        "epochs 1, 2, 5, 10 and 12 against 38.58, 48.58, 63.24, 71.61 and 72.03 % for the "
+        "complete model. On this operator the thesis's order holds (3 layers above 1), where "
+        "on the soft 1 % operator one layer led by 7.5 points after 12 (59.80 against 52.29): "
+        "the gap grows from 0.7 points after 1 to 7.4 after 12 (thesis: 33.52 after 100), and "
+        "the complete model's test loss is the lower one (0.93 against 1.31) at about the "
+        "same training accuracy (92.8 against 91.7 %). The move from that operator (and "
+        "unit-diameter spectra) to this one gave the one-layer model 4.8 points after 12, "
+        "the complete model 19.7. 94.0 % within 0.05 √area, mean error "
+        "0.033. Still rising, 0.3 points over epoch 12. 395-457 s per epoch.",
     ),
     Experiment("t4.3-input-linear", "4.3", "Input linear layer", "train", 73.59, "input_linear"),
     Experiment(
