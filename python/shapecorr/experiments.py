@@ -534,6 +534,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "the complete model 19.7. 94.0 % within 0.05 √area, mean error "
         "0.033. Still rising, 0.3 points over epoch 12. 395-457 s per epoch.",
     ),
+    Experiment(
+        "t4.3-gc2-toolbox-r2",
+        "4.3",
+        "2 combined GC layers on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="gc2",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the ablation on the operator where the complete model "
+        "passes the thesis",
+    ),
     Experiment("t4.3-input-linear", "4.3", "Input linear layer", "train", 73.59, "input_linear"),
     Experiment(
         "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
