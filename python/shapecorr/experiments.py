@@ -508,7 +508,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         config="full",
         same_as="t4.1-full-toolbox-r2",
         note="not in the thesis: the toolbox's weights (docs/geometry.md) and twice the "
-        "thesis's 1 % radius; the operator the next row is trained on",
+        "thesis's 1 % radius; the operator the next two rows are trained on",
     ),
     Experiment(
         "t4.3-gc1-toolbox-r2",
@@ -545,6 +545,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
+        why="The complete model without its third combined GC layer, on the operator of "
+        "t4.1-full-toolbox-r2, config and seed of t4.3-gc2, unit-area spectra, 10 of 100 "
+        "epochs at lr 1e-3 on 2 CPU cores: 38.20, 47.80, 61.42 and 67.82 % after epochs 1, "
+        "2, 5 and 10, between one layer (37.84, 47.22, 58.40, 63.90) and three (38.58, "
+        "48.58, 63.24, 71.61) at every epoch, the thesis's order 3 > 2 > 1. After 10 it is "
+        "3.8 points below three layers and 3.9 above one (thesis after 100: 17.39 and "
+        "16.13), and its test loss (1.15) lies between theirs (0.97 and 1.36). 95.2 % within "
+        "0.05 √area, mean error 0.028. Still rising, 0.8 points over epoch 10; training "
+        "accuracy (with dropout) 90.9 %. 557-662 s per epoch.",
     ),
     Experiment("t4.3-input-linear", "4.3", "Input linear layer", "train", 73.59, "input_linear"),
     Experiment(
