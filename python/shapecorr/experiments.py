@@ -567,6 +567,19 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
+        why="The complete model with a 16-wide linear layer (+ ReLU) between the input and "
+        "the first combined GC layer (the concatenation still takes the 795-d input), on "
+        "the operator of t4.1-full-toolbox-r2, config and seed of t4.3-input-linear, "
+        "unit-area spectra, 6 of 100 epochs at lr 1e-3 on 2 CPU cores: 37.05, 45.11, 57.93 "
+        "and 61.80 % after epochs 1, 2, 5 and 6, below the complete model at every epoch "
+        "(38.58, 48.58, 63.24, 65.07; 1.5 to 5.3 points) and below one combined GC layer "
+        "until epoch 6 (37.84, 47.22, 58.40, 59.98), where the thesis has the two rows "
+        "level after 100 (73.59 against 73.61 %). It trains almost as well (training "
+        "accuracy 81.4 against 83.3 % after 6) but tests worse (test loss 1.49 against "
+        "1.27). Our guess, not tested: the width of 16, our choice after GCNN3's LIN16 "
+        "(the thesis gives none), narrows what the GC layers see. 92.7 % within 0.05 "
+        "√area, mean error 0.041. Still rising, 3.9 points over epoch 6. 689-761 s per "
+        "epoch.",
     ),
     Experiment(
         "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
