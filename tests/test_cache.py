@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -51,6 +54,49 @@ def test_cache_round_trip(tmp_path, arrays, shape):
     torch = pytest.importorskip("torch")
     x, patch, y = back.to_torch()
     assert x.shape[0] == y.shape[0] and patch.layout == torch.sparse_csr
+
+
+def test_no_two_threads_read_cache_files_at_once(tmp_path, arrays, monkeypatch):
+    """The trainer reads patch operators in a thread beside the main thread. np.load parses
+    the header of each member with ast.literal_eval, which CPython before 3.11.8 cannot run in
+    two threads at once (gh-106905: a SystemError in one of them), so the cache's readers take
+    turns: here each holds the file open for 50 ms, and no two files are open together."""
+    path = tmp_path / "s.npz"
+    cache.write_atomic(path, arrays, {"key": "abc"})
+    load, counting = np.load, threading.Lock()
+    open_now, most = [0], [0]
+
+    @contextlib.contextmanager
+    def slow_load(*args, **kwargs):
+        with counting:
+            open_now[0] += 1
+            most[0] = max(most[0], open_now[0])
+        try:
+            time.sleep(0.05)  # time for the other threads to arrive
+            with load(*args, **kwargs) as z:
+                yield z
+        finally:
+            with counting:
+                open_now[0] -= 1
+
+    monkeypatch.setattr(np, "load", slow_load)
+    readers = [cache.read_patch, cache.read_meta, cache.read_descriptors, cache.read_sample]
+    results = [None] * len(readers)
+
+    def read(i):
+        results[i] = readers[i](path)
+
+    threads = [threading.Thread(target=read, args=(i,)) for i in range(len(readers))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert most[0] == 1
+    patch, meta = results[0]
+    assert meta == results[1] == {"key": "abc"}
+    np.testing.assert_array_equal(patch.indptr, arrays["patch_indptr"])
+    np.testing.assert_array_equal(results[2][0], arrays["descriptors"])
+    np.testing.assert_array_equal(results[3].labels, arrays["labels"])
 
 
 def test_an_interrupted_write_leaves_no_file(tmp_path, arrays, monkeypatch):

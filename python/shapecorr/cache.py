@@ -24,6 +24,8 @@ import io
 import json
 import os
 import tempfile
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -271,6 +273,20 @@ def _stored(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
+# np.load parses the header of every member it reads with ast.literal_eval, which CPython
+# before 3.11.8 and 3.12.1 cannot run in two threads at once: one of them raises "SystemError:
+# AST constructor recursion depth mismatch" (gh-106905). The trainer reads patch operators in a
+# thread beside the main thread (train.Shape.prefetch), so the cache's readers take turns.
+_READING = threading.Lock()
+
+
+@contextmanager
+def _open_npz(path: Path):
+    """``np.load(path)`` (no pickles), open while this thread holds the cache's read lock."""
+    with _READING, np.load(path, allow_pickle=False) as z:
+        yield z
+
+
 def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     """Write ``arrays`` (as :func:`precompute_shape` returns them) and ``meta`` to ``path``
     (compressed .npz, see :func:`_stored`), atomically. Compression takes a FAUST sample
@@ -288,7 +304,7 @@ def read_reference(cache_dir: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
         raise FileNotFoundError(
             f"{path} is missing: re-run `shapecorr precompute` into {cache_dir} to write it"
         )
-    with np.load(path, allow_pickle=False) as z:
+    with _open_npz(path) as z:
         return z["vertices"], z["faces"]
 
 
@@ -342,14 +358,14 @@ class CachedSample:
 
 def read_meta(path: Path) -> dict:
     """The meta of a cache file (split, name, settings) without reading its arrays."""
-    with np.load(path, allow_pickle=False) as z:
+    with _open_npz(path) as z:
         return json.loads(str(z["meta"]))
 
 
 def read_descriptors(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """(descriptors (V, D) float32, descriptor_names (D,), labels (V,) int64, meta) of a
     cache file, without reading its patch operator."""
-    with np.load(path, allow_pickle=False) as z:
+    with _open_npz(path) as z:
         return z["descriptors"], z["descriptor_names"], z["labels"], json.loads(str(z["meta"]))
 
 
@@ -369,13 +385,13 @@ def read_patch(path: Path) -> tuple[sp.csr_array, dict]:
     """(patch matrix, meta) of a cache file, without reading its descriptors: what a
     trainer that keeps the operators on disk reads at each step (FAUST at 3 %: 74 MB in
     memory, read in 1.6–2.1 s on a busy 2-core machine)."""
-    with np.load(path, allow_pickle=False) as z:
+    with _open_npz(path) as z:
         return _patch(z), json.loads(str(z["meta"]))
 
 
 def read_sample(path: Path) -> CachedSample:
     """Read a cache file written by :func:`write_atomic` (no pickles are loaded)."""
-    with np.load(path, allow_pickle=False) as z:
+    with _open_npz(path) as z:
         return CachedSample(
             descriptors=z["descriptors"],
             descriptor_names=z["descriptor_names"],
