@@ -274,7 +274,7 @@ def _stored(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 # np.load parses the header of every member it reads with ast.literal_eval, which CPython
-# before 3.11.8 and 3.12.1 cannot run in two threads at once: one of them raises "SystemError:
+# before 3.11.8 and 3.12.2 cannot run in two threads at once: one of them raises "SystemError:
 # AST constructor recursion depth mismatch" (gh-106905). The trainer reads patch operators in a
 # thread beside the main thread (train.Shape.prefetch), so the cache's readers take turns.
 _READING = threading.Lock()
