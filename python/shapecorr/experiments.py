@@ -584,6 +584,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment(
         "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
     ),
+    Experiment(
+        "t4.3-adjusted-linear-toolbox-r2",
+        "4.3",
+        "Adjusted linear layer on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="adjusted_linear",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the ablation on the operator where the complete model "
+        "passes the thesis",
+    ),
     # Table 4.5: several classes (TOSCA cats, dogs, horses; 251-d input)
     Experiment(
         "t4.5-fmap",
