@@ -752,6 +752,19 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "had 18.22 % after 20 (docs/training.md).",
     ),
     Experiment(
+        "t4.5-full-toolbox-r2",
+        "4.5",
+        "Our method on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="tosca",
+        dataset="tosca_mixed_7k",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the operator on which the complete model passes the thesis "
+        "on FAUST (t4.1-full-toolbox-r2); the thesis's 251-d input",
+    ),
+    Experiment(
         "t4.5-full-gv50",
         "4.5",
         "Our method with a 50-d geometry vector",
