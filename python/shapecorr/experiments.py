@@ -763,6 +763,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the operator on which the complete model passes the thesis "
         "on FAUST (t4.1-full-toolbox-r2); the thesis's 251-d input",
+        why="24 of 100 epochs at lr 1e-3, the config and seed of t4.5-full, unit-area spectra: "
+        "level with the soft operators through epoch 5 (8.02 % against 7.11 at 3 % and 7.37 "
+        "at 1 %), then ahead and pulling away: 13.47, 29.85 and 33.76 % after epochs 10, 20 "
+        "and 24 against 10.43, 19.40 and 21.29 at 3 % (t4.5-full-r3; the 1 % run levels off "
+        "near 9.8). After 24 it has what the 3 % run had after 56 epochs and its decay (33.80 "
+        "%), with fewer large errors (65.2 against 61.7 % within 0.05 √area, mean error 0.133 "
+        "against 0.165); cat2 35.36, cat7 18.28, dog6 36.41, horse6 44.97 %. Still rising, "
+        "2.0 points over epoch 24 (test loss 2.99, training accuracy 55.1 %). 27.06 points "
+        "below the thesis. 175-274 s per epoch, alone but for host steal time.",
     ),
     Experiment(
         "t4.5-full-gv50",
