@@ -45,6 +45,17 @@ def test_precompute_writes_one_file_per_shape_and_resumes(folder, tmp_path, caps
     assert (out / "gv_range.json").stat().st_mtime_ns == range_mtime  # fitted once, reused
 
 
+def test_a_cache_of_another_reference_shape_is_refused(folder, tmp_path):
+    out = tmp_path / "cache"
+    assert run(folder, out, "--radius", "0.05", "--descriptors", "hks") == 0
+    kept = (out / "reference" / "mesh.npz").read_bytes()
+    mesh = trimesh.load(folder / "shape0.ply", process=False)  # the folder's reference
+    trimesh.Trimesh(mesh.vertices * 1.1, mesh.faces, process=False).export(folder / "shape0.ply")
+    with pytest.raises(SystemExit, match="holds another reference shape"):
+        run(folder, out, "--radius", "0.05", "--descriptors", "hks")
+    assert (out / "reference" / "mesh.npz").read_bytes() == kept
+
+
 def test_shards_split_the_dataset_without_overlap(folder, tmp_path):
     out = tmp_path / "cache"
     assert run(folder, out, "--shard", "0/2", "--radius", "0.05") == 0

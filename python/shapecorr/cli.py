@@ -139,7 +139,10 @@ def precompute_command(ns: argparse.Namespace) -> int:
     if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
         ns.threads = max(1, (os.cpu_count() or 1) // ns.jobs)
     start = time.perf_counter()
-    write_reference(dataset, out)
+    try:
+        write_reference(dataset, out)  # a folder of another dataset's cache stops here
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
     if "gv" in config.descriptors and gv_range is None:  # once, before the workers
         if ns.jobs > 1:
             n_train = len(dataset.split("train"))

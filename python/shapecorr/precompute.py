@@ -141,10 +141,9 @@ def write_reference(dataset: Dataset, out: Path) -> None:
     path = Path(out) / "reference" / "mesh.npz"
     v, f = dataset.reference_arrays()
     if path.is_file():
-        with np.load(path, allow_pickle=False) as z:
-            same = z["vertices"].shape == np.shape(v) and np.array_equal(z["vertices"], v)
-            same = same and np.array_equal(z["faces"], f)
-        if not same:
+        kept_v, kept_f = cache.read_reference(out)
+        same = kept_v.shape == np.shape(v) and np.array_equal(kept_v, v)
+        if not (same and np.array_equal(kept_f, f)):
             raise ValueError(
                 f"{path} holds another reference shape than {dataset.name}'s "
                 f"{dataset.reference}: use another --out folder for another dataset"
