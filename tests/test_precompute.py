@@ -56,6 +56,13 @@ def test_a_cache_of_another_reference_shape_is_refused(folder, tmp_path):
     assert (out / "reference" / "mesh.npz").read_bytes() == kept
 
 
+def test_an_empty_folder_stops_with_a_message(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match="no mesh files"):
+        run(tmp_path / "empty", tmp_path / "cache")
+    assert not (tmp_path / "cache").exists()
+
+
 def test_shards_split_the_dataset_without_overlap(folder, tmp_path):
     out = tmp_path / "cache"
     assert run(folder, out, "--shard", "0/2", "--radius", "0.05") == 0

@@ -49,6 +49,8 @@ def load_dataset(name: str) -> datasets.Dataset:
         return datasets.by_name(name)
     except KeyError as e:
         raise SystemExit(e.args[0]) from None
+    except (FileNotFoundError, ValueError) as e:  # an empty folder, a missing reference
+        raise SystemExit(str(e)) from None
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -120,6 +122,9 @@ def _precompute_one(args: tuple) -> Report:
 
 def precompute_command(ns: argparse.Namespace) -> int:
     descriptors = tuple(d for d in ns.descriptors.split(",") if d)
+    dataset = load_dataset(ns.dataset)
+    out = Path(ns.out or Path("cache") / Path(ns.dataset).name)
+    start = time.perf_counter()
     try:
         config = cache.PrecomputeConfig(
             descriptors=descriptors,
@@ -130,19 +135,13 @@ def precompute_command(ns: argparse.Namespace) -> int:
             spectral_scale=ns.spectral_scale,
         )
         gv_range = read_gv_range(ns.gv_range_from, config) if ns.gv_range_from else None
-    except ValueError as e:
-        raise SystemExit(str(e)) from None
-    dataset = load_dataset(ns.dataset)
-    out = Path(ns.out or Path("cache") / Path(ns.dataset).name)
-    out.mkdir(parents=True, exist_ok=True)
-    k, n = ns.shard
-    if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
-        ns.threads = max(1, (os.cpu_count() or 1) // ns.jobs)
-    start = time.perf_counter()
-    try:
+        out.mkdir(parents=True, exist_ok=True)
         write_reference(dataset, out)  # a folder of another dataset's cache stops here
     except ValueError as e:
         raise SystemExit(str(e)) from None
+    k, n = ns.shard
+    if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
+        ns.threads = max(1, (os.cpu_count() or 1) // ns.jobs)
     if "gv" in config.descriptors and gv_range is None:  # once, before the workers
         if ns.jobs > 1:
             n_train = len(dataset.split("train"))
