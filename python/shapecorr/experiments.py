@@ -703,6 +703,19 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "still rising.",
     ),
     Experiment(
+        "t4.5-gcnn3-toolbox-r2",
+        "4.5",
+        "GCNN3 on the toolbox's patch operator at 2 %",
+        "train",
+        None,
+        config="tosca_gcnn3",
+        dataset="tosca_mixed_7k",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the operator on which GCNN3 reaches 51.80 % on FAUST "
+        "(t4.1-gcnn3-toolbox-r2); its 150-d geometry vector",
+    ),
+    Experiment(
         "t4.5-full",
         "4.5",
         "Our method",
