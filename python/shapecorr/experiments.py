@@ -776,15 +776,16 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the operator on which the complete model passes the thesis "
         "on FAUST (t4.1-full-toolbox-r2); the thesis's 251-d input",
-        why="24 of 100 epochs at lr 1e-3, the config and seed of t4.5-full, unit-area spectra: "
-        "level with the soft operators through epoch 5 (8.02 % against 7.11 at 3 % and 7.37 "
-        "at 1 %), then ahead and pulling away: 13.47, 29.85 and 33.76 % after epochs 10, 20 "
-        "and 24 against 10.43, 19.40 and 21.29 at 3 % (t4.5-full-r3; the 1 % run levels off "
-        "near 9.8). After 24 it has what the 3 % run had after 56 epochs and its decay (33.80 "
-        "%), with fewer large errors (65.2 against 61.7 % within 0.05 √area, mean error 0.133 "
-        "against 0.165); cat2 35.36, cat7 18.28, dog6 36.41, horse6 44.97 %. Still rising, "
-        "2.0 points over epoch 24 (test loss 2.99, training accuracy 55.1 %). 27.06 points "
-        "below the thesis. 175-274 s per epoch, alone but for host steal time.",
+        why="56 of 100 epochs, the config and seed of t4.5-full, unit-area spectra: level with "
+        "the soft operators through epoch 5, then ahead and pulling away: 13.47, 29.85 and "
+        "39.08 % after epochs 10, 20 and 30 against 10.43, 19.40 and 25.01 at 3 % (t4.5-full-r3; "
+        "the 1 % run levels off near 9.8). 50.21 % after 50 at lr 1e-3 (about 0.56 points an "
+        "epoch over 31-50, where the 3 % run had 31.80); the config's tenfold decay after "
+        "epoch 50 added 1.2 points and levelled, peak 51.45 after 53 and 54, 51.18 % after 56 "
+        "against 33.80 at 3 %. 70.5 against 61.7 % within 0.05 √area, mean error 0.116 against "
+        "0.165; cat2 53.48, cat7 28.13, dog6 61.88, horse6 61.24 %; test loss 2.32, training "
+        "accuracy 80.4 %. 9.64 points below the thesis. 121-274 s per epoch, alone but for "
+        "host steal time.",
     ),
     Experiment(
         "t4.5-full-gv50",
