@@ -714,6 +714,14 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the operator on which GCNN3 reaches 51.80 % on FAUST "
         "(t4.1-gcnn3-toolbox-r2); its 150-d geometry vector",
+        why="30 of 100 epochs at lr 1e-3, the config and seed of t4.5-gcnn3, unit-area spectra "
+        "(t4.5-gcnn3: unit diameter). A slow start as on the soft operator, then a climb: "
+        "0.47, 2.26 and 7.55 % after epochs 5, 10 and 15 against 0.37, 0.81 and 1.36 there; "
+        "14.56 after 20, 26.03 % after 30, still rising by 1.3 points an epoch over 26-30 "
+        "(test loss 3.75, training accuracy 38.9 %). 53.2 % within 0.05 √area, mean error "
+        "0.190; cat2 24.60, cat7 17.04, dog6 26.48, horse6 35.99 %. Behind the 251-d network "
+        "on the same operator at every epoch (39.08 % after 30, t4.5-full-toolbox-r2), as in "
+        "the thesis; 19.20 points below the thesis's 45.23. 118-187 s per epoch, alone.",
     ),
     Experiment(
         "t4.5-full",
