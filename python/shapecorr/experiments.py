@@ -793,7 +793,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "against 33.80 at 3 %. 70.5 against 61.7 % within 0.05 √area, mean error 0.116 against "
         "0.165; cat2 53.48, cat7 28.13, dog6 61.88, horse6 61.24 %; test loss 2.32, training "
         "accuracy 80.4 %. 9.64 points below the thesis. 121-274 s per epoch, alone but for "
-        "host steal time.",
+        "host steal time, after the first (359 s, beside another training).",
     ),
     Experiment(
         "t4.5-full-gv50",
