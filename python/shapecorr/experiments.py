@@ -595,6 +595,18 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
+        why="The complete model with a 64-wide linear layer (+ ReLU) between each combined GC "
+        "layer and the concatenation (the width is our choice; the thesis gives none), on "
+        "the operator of t4.1-full-toolbox-r2, config and seed of t4.3-adjusted-linear, "
+        "unit-area spectra, 6 of 100 epochs at lr 1e-3 on 2 CPU cores: 38.43, 47.21, 59.14 "
+        "and 61.44 % after epochs 1, 2, 5 and 6, below the complete model at every epoch "
+        "(38.58, 48.58, 63.24, 65.07; 0.15 to 4.10 points) as in the thesis (71.66 against "
+        "73.61 % after 100), and 0.36 below the input linear layer after 6 (61.80), the "
+        "thesis's order of the three rows. Unlike the input linear layer it also fits the "
+        "training shapes less well (training accuracy 79.3 against 83.3 % after 6; test loss "
+        "1.34 against 1.27). 94.4 % within 0.05 √area, mean error 0.032. Still rising, 2.3 "
+        "points over epoch 6. Epoch 1 took 1443 s beside another training, epochs 2-6 "
+        "548-670 s alone.",
     ),
     # Table 4.5: several classes (TOSCA cats, dogs, horses; 251-d input)
     Experiment(
