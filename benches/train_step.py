@@ -22,6 +22,11 @@ both at a reduced size.
 ``--bf16`` also times our step under bfloat16 autocast (``shapecorr train --precision bf16``:
 dense products in bf16, sparse patch products and the loss in float32) and prints its speed-up
 over our float32 step.
+``--thp`` also times our step with torch's CPU allocator told to back large tensors with
+transparent huge pages (``THP_MEM_ALLOC_ENABLE=1``, which ``shapecorr`` sets unless the
+environment already does) against without (``=0``), with the page faults and system time of
+each: every fresh 4 KiB page of a large tensor costs a page fault, a 2 MiB huge page one fault
+for 512 of them.
 
 Each side runs in its own process, so each reports its own peak memory (resident set size on
 the CPU, ``torch.cuda.max_memory_allocated`` on CUDA). Times are medians over the repeats after
@@ -232,7 +237,14 @@ def run_side(args) -> dict:
     # so they must agree on it.
     result["first_loss"] = float(step())
     sync(device)
+    before = resource.getrusage(resource.RUSAGE_SELF)
     result["step_s"], result["step_all_s"] = timed(step, repeat, device, warm_up=False)
+    after = resource.getrusage(resource.RUSAGE_SELF)
+    # Per timed step, over all of the process's threads.
+    result["minor_faults"] = (after.ru_minflt - before.ru_minflt) / repeat
+    result["system_s"] = (after.ru_stime - before.ru_stime) / repeat
+    result["user_s"] = (after.ru_utime - before.ru_utime) / repeat
+    result["thp_mem_alloc"] = os.environ.get("THP_MEM_ALLOC_ENABLE", "")
     result["peak_mb"] = peak_memory_mb(device)
 
     if args.layers and not bf16:
@@ -283,7 +295,8 @@ def run_side(args) -> dict:
     return result
 
 
-def run_child(args, side: str) -> dict:
+def run_child(args, side: str, env: dict[str, str] | None = None) -> dict:
+    """Run one side in a fresh process, the environment updated with ``env``."""
     cmd = [sys.executable, __file__, "--only", side, "--json", "-"]
     flags = ("config", "cache", "device", "threads", "repeat", "ref_repeat", "vertices")
     for flag in (*flags, "synthetic"):
@@ -292,7 +305,8 @@ def run_child(args, side: str) -> dict:
             cmd += [f"--{flag.replace('_', '-')}", str(value)]
     if args.layers:
         cmd.append("--layers")
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    child_env = {**os.environ, **(env or {})}
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=child_env)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -311,6 +325,11 @@ def main() -> None:
     parser.add_argument("--layers", action="store_true", help="also time each GC layer")
     parser.add_argument("--bf16", action="store_true", help="also time ours under bf16 autocast")
     parser.add_argument(
+        "--thp",
+        action="store_true",
+        help="also time ours with THP_MEM_ALLOC_ENABLE=0 against =1 (huge pages for tensors)",
+    )
+    parser.add_argument(
         "--only", choices=["ours", "reference", "ours-bf16"], help=argparse.SUPPRESS
     )
     parser.add_argument("--json", help="write the results as JSON to this file ('-': stdout)")
@@ -325,6 +344,11 @@ def main() -> None:
     ours = run_child(args, "ours")
     ref = run_child(args, "reference")
     half = run_child(args, "ours-bf16") if args.bf16 else None
+    thp = (
+        {v: run_child(args, "ours", {"THP_MEM_ALLOC_ENABLE": v}) for v in ("0", "1")}
+        if args.thp
+        else None
+    )
     machine = f"{platform.node()} {platform.processor() or platform.machine()}, " + (
         f"{os.cpu_count()} CPUs" if args.device == "cpu" else args.device
     )
@@ -339,18 +363,37 @@ def main() -> None:
         f"{ours['spectral_components']} components, {ours['spectral_mb']:.0f} MB, built "
         f"once in {ours['spectral_build_s']:.2f} s"
     )
-    print(f"{'training step':<38}{'median s':>10}{'peak MB':>10}  repeats")
-    sides = [("ours (shapecorr.network)", ours), ("naive torch reference", ref)]
+    env_thp = os.environ.get("THP_MEM_ALLOC_ENABLE", "unset")
+    print(
+        f"{'training step':<38}{'median s':>10}{'peak MB':>10}{'faults':>10}{'sys s':>8}"
+        f"{'user s':>8}  repeats"
+    )
+    sides = [
+        (f"ours (shapecorr.network), THP {env_thp}", ours),
+        (f"naive torch reference, THP {env_thp}", ref),
+    ]
     if half:
         sides.append(("ours, bf16 autocast", half))
+    if thp:
+        sides += [(f"ours, THP_MEM_ALLOC_ENABLE={v}", r) for v, r in thp.items()]
     for name, r in sides:
-        print(f"{name:<38}{r['step_s']:>10.3f}{r['peak_mb']:>10.0f}  {len(r['step_all_s'])}")
+        print(
+            f"{name:<38}{r['step_s']:>10.3f}{r['peak_mb']:>10.0f}{r['minor_faults']:>10.0f}"
+            f"{r['system_s']:>8.2f}{r['user_s']:>8.2f}  {len(r['step_all_s'])}"
+        )
+    print("(faults, sys s and user s: per timed step, all threads of the side's process)")
     print(f"speed-up: {ref['step_s'] / ours['step_s']:.1f}x")
     print(f"first-step loss: ours {ours['first_loss']:.6f}, reference {ref['first_loss']:.6f}")
     if half:
         print(
             f"bf16 autocast: {ours['step_s'] / half['step_s']:.2f}x our float32 step, "
             f"first-step loss {half['first_loss']:.6f}"
+        )
+    if thp:
+        print(
+            f"huge pages for tensors: {thp['0']['step_s'] / thp['1']['step_s']:.2f}x the step "
+            f"without, {thp['0']['minor_faults'] / max(thp['1']['minor_faults'], 1):.0f}x "
+            "fewer page faults"
         )
     if args.layers:
         print(f"{'GC layer fwd+bwd':<38}{'median s':>10}")
@@ -364,6 +407,8 @@ def main() -> None:
         doc = {"machine": machine, "config": args.config, "ours": ours, "reference": ref}
         if half:
             doc["ours_bf16"] = half
+        if thp:
+            doc["ours_thp"] = thp
         write_json(doc, args.json)
 
 

@@ -86,6 +86,19 @@ def _one_blas_thread_for_children():
                 os.environ[name] = value
 
 
+def prefer_huge_pages(environ=os.environ) -> None:
+    """Back torch's large CPU tensors with transparent huge pages (``THP_MEM_ALLOC_ENABLE=1``,
+    torch's own switch) unless the environment already sets the variable (``=0`` turns it off).
+
+    Without it every fresh 4 KiB page of a tensor of 2 MiB or more costs a page fault, which on
+    the 2 vCPUs of this project's machines was a quarter of a CPU training step's time: one
+    step of the complete model on FAUST ran 1.28x faster with it (766,000 page faults a step
+    down to 19,000), one of GCNN3 on TOSCA 1.52x, at the same peak memory
+    (``benches/train_step.py --thp``, ``docs/training.md``). Torch reads the variable when it
+    first allocates a large tensor, so this runs before any command does."""
+    environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
+
+
 def _parallel(jobs: int, fn, tasks: list, desc: str) -> list:
     """``fn`` over ``tasks`` in ``jobs`` worker processes, one task per shape, with one
     progress bar. The workers are spawned (a fork of a process whose Rust thread pool is
@@ -330,6 +343,7 @@ DEFAULT_CACHE = "cache/synthetic"
 
 
 def main(argv: list[str] | None = None) -> int:
+    prefer_huge_pages()
     parser = argparse.ArgumentParser(
         prog="shapecorr",
         description="Dense correspondence between deformable 3D shapes with geodesic CNNs.",

@@ -11,8 +11,15 @@ from pathlib import Path
 
 
 def machine() -> dict:
-    """CPU model, cores, GPU (when torch sees one), Python."""
-    info = {"cores": os.cpu_count(), "python": platform.python_version(), "cpu": "unknown"}
+    """CPU model, cores, GPU (when torch sees one), Python, and torch's huge-page switch for
+    CPU tensors (``THP_MEM_ALLOC_ENABLE``, which changes CPU training times by up to 1.5x;
+    None when unset)."""
+    info = {
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "cpu": "unknown",
+        "thp_mem_alloc": os.environ.get("THP_MEM_ALLOC_ENABLE"),
+    }
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
