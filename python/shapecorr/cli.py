@@ -90,12 +90,12 @@ def prefer_huge_pages(environ=os.environ) -> None:
     """Back torch's large CPU tensors with transparent huge pages (``THP_MEM_ALLOC_ENABLE=1``,
     torch's own switch) unless the environment already sets the variable (``=0`` turns it off).
 
-    Without it every fresh 4 KiB page of a tensor of 2 MiB or more costs a page fault, which on
-    the 2 vCPUs of this project's machines was a quarter of a CPU training step's time: one
-    step of the complete model on FAUST ran 1.28x faster with it (766,000 page faults a step
-    down to 19,000), one of GCNN3 on TOSCA 1.52x, at the same peak memory
-    (``benches/train_step.py --thp``, ``docs/training.md``). Torch reads the variable when it
-    first allocates a large tensor, so this runs before any command does."""
+    Without it every fresh 4 KiB page of a tensor of 2 MiB or more costs a page fault. On the
+    2 vCPUs of this project's machines one step of the complete model on FAUST ran 1.28x
+    faster with it (767,642 page faults a step down to 18,922), one of GCNN3 on TOSCA 1.52x,
+    at the same peak memory (``benches/train_step.py --thp``); whole training epochs did not
+    show the gain clearly, their spread being wider (``docs/training.md``). Torch reads the
+    variable when it first allocates a large tensor, so this runs before any command does."""
     environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
 
 

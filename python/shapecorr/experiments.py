@@ -598,15 +598,16 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         why="The complete model with a 64-wide linear layer (+ ReLU) between each combined GC "
         "layer and the concatenation (the width is our choice; the thesis gives none), on "
         "the operator of t4.1-full-toolbox-r2, config and seed of t4.3-adjusted-linear, "
-        "unit-area spectra, 6 of 100 epochs at lr 1e-3 on 2 CPU cores: 38.43, 47.21, 59.14 "
-        "and 61.44 % after epochs 1, 2, 5 and 6, below the complete model at every epoch "
-        "(38.58, 48.58, 63.24, 65.07; 0.15 to 4.10 points) as in the thesis (71.66 against "
-        "73.61 % after 100), and 0.36 below the input linear layer after 6 (61.80), the "
-        "thesis's order of the three rows. Unlike the input linear layer it also fits the "
-        "training shapes less well (training accuracy 79.3 against 83.3 % after 6; test loss "
-        "1.34 against 1.27). 94.4 % within 0.05 √area, mean error 0.032. Still rising, 2.3 "
-        "points over epoch 6. Epoch 1 took 1443 s beside another training, epochs 2-6 "
-        "548-670 s alone.",
+        "unit-area spectra, 10 of 100 epochs at lr 1e-3 on 2 CPU cores: 38.43, 61.44 and "
+        "67.48 % after epochs 1, 6 and 10, below the complete model at every epoch (38.58, "
+        "65.07, 71.61; 0.15 to 4.93 points) as in the thesis (71.66 against 73.61 % after "
+        "100), and 0.36 below the input linear layer after 6 (61.80; it ran 6), the thesis's "
+        "order of the three rows. It fits the training shapes less well than the complete "
+        "model (training accuracy 87.2 against 90.7 % after 10; test loss 1.09 against "
+        "0.97). Ahead of one combined GC layer from epoch 5 (63.90 after 10), 0.34 behind two "
+        "(67.82). 95.6 % within 0.05 √area, mean error 0.026. Still rising, 1.4 points over "
+        "epoch 10. Epoch 1 took 1443 s beside another training, epochs 2-10 547-723 s alone "
+        "(7-8 with THP_MEM_ALLOC_ENABLE=1, the others without).",
     ),
     # Table 4.5: several classes (TOSCA cats, dogs, horses; 251-d input)
     Experiment(
