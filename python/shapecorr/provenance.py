@@ -12,8 +12,8 @@ from pathlib import Path
 
 def machine() -> dict:
     """CPU model, cores, GPU (when torch sees one), Python, and torch's huge-page switch for
-    CPU tensors (``THP_MEM_ALLOC_ENABLE``, which changes CPU training times by up to 1.5x;
-    None when unset)."""
+    CPU tensors (``THP_MEM_ALLOC_ENABLE``, which made a CPU training step up to 1.5x faster
+    in ``benches/train_step.py --thp``; None when unset)."""
     info = {
         "cores": os.cpu_count(),
         "python": platform.python_version(),
