@@ -86,6 +86,11 @@ def _one_blas_thread_for_children():
                 os.environ[name] = value
 
 
+#: The commands that compute with torch: they flush subnormal floats to zero in every torch
+#: thread (:mod:`shapecorr.denormals`; 3.4x a late GCNN3 training step on TOSCA).
+TORCH_COMMANDS = ("train", "evaluate", "match", "experiment")
+
+
 def prefer_huge_pages(environ=os.environ) -> None:
     """Back torch's large CPU tensors with transparent huge pages (``THP_MEM_ALLOC_ENABLE=1``,
     torch's own switch) unless the environment already sets the variable (``=0`` turns it off).
@@ -486,6 +491,10 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--device", default="auto")
 
     ns = parser.parse_args(argv)
+    if ns.command in TORCH_COMMANDS:
+        from shapecorr.denormals import flush_denormals
+
+        flush_denormals()  # before torch starts its threads, which keep the mode they start with
     ns.command_line = "shapecorr " + " ".join(sys.argv[1:] if argv is None else argv)
     commands_by_name = {
         "precompute": precompute_command,

@@ -13,7 +13,9 @@ from pathlib import Path
 def machine() -> dict:
     """CPU model, cores, GPU (when torch sees one), Python, and torch's huge-page switch for
     CPU tensors (``THP_MEM_ALLOC_ENABLE``, which made a CPU training step up to 1.5x faster
-    in ``benches/train_step.py --thp``; None when unset)."""
+    in ``benches/train_step.py --thp``; None when unset) and whether torch's CPU threads
+    flush subnormal floats to zero (:mod:`shapecorr.denormals`; False in a record trained
+    before shapecorr did)."""
     info = {
         "cores": os.cpu_count(),
         "python": platform.python_version(),
@@ -30,6 +32,9 @@ def machine() -> dict:
     try:
         import torch
 
+        from shapecorr.denormals import flushed
+
+        info["flush_denormal"] = flushed()
         if torch.cuda.is_available():
             info["gpu"] = torch.cuda.get_device_name(0)
     except ImportError:

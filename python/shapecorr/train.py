@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shapecorr import cache
+from shapecorr.denormals import NOT_EVERYWHERE, flush_denormals
 from shapecorr.layers import TorchPatchOperator
 from shapecorr.network import NetworkConfig, TrainConfig, build_model, select_descriptors
 
@@ -338,6 +339,10 @@ def train(
     files, each while the step before it runs (:func:`load_shapes`): the same training in
     less memory (FAUST at 3 %: the patch matrices held are 7.4 GB).
 
+    On the CPU, subnormal floats are flushed to zero from here on
+    (:func:`shapecorr.denormals.flush_denormals`; ``log`` says when torch's threads started
+    too early to take it).
+
     ``should_stop()`` is asked after each epoch; when it says yes (on one rank at least) the
     run stops once that epoch is checkpointed and raises :class:`TrainingStopped`, writing no
     ``model.pt`` (:class:`shapecorr.interrupt.StopAtCheckpoint` asks it on a signal).
@@ -355,6 +360,8 @@ def train(
         log(f"{run} has trained its {training.epochs} epochs already")
         return rows
     dev = resolve_device(device)
+    if dev.type == "cpu" and not flush_denormals():  # a confident softmax is mostly subnormal
+        log(NOT_EVERYWHERE)
     rank, world = _distributed(dev)
     if world > 1 and dev.type == "cuda":
         dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))

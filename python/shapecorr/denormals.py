@@ -1,0 +1,53 @@
+"""Subnormal floats flushed to zero in every CPU thread torch computes in.
+
+A classifier over thousands of reference vertices grows confident as it trains, and the
+softmax of most wrong vertices falls below float32's smallest normal number (1.18e-38).
+At epoch 54 of GCNN3 on TOSCA, 12 % of the softmax entries of a shape and 16 % of the
+logits' gradient were subnormal. An x86 core computes with a subnormal operand or result
+in microcode, many times slower, so the classifier's backward products slowed the whole
+step: 3.4x at that epoch against the same step with subnormals flushed to zero, and
+GCNN3's TOSCA epochs grew from 120 s to 380 s over 54 epochs (``benches/denormals.py``,
+``docs/training.md``). Flushing (the CPU's FTZ and DAZ modes, :func:`torch.set_flush_denormal`)
+changes no value of magnitude 1.18e-38 or more.
+
+The mode is per thread, and a thread starts with the mode of the thread that created it.
+Torch's element-wise pool follows the main thread's mode, but the BLAS threads behind its
+matrix products keep the mode they started with: so the mode must be set before the
+process's first matrix product. ``shapecorr``'s command line sets it first thing
+(:func:`shapecorr.cli.main`); :func:`shapecorr.train.train` sets it too and says so when
+threads started earlier did not take it.
+"""
+
+from __future__ import annotations
+
+import torch
+
+#: What :func:`shapecorr.train.train` logs when :func:`flush_denormals` could not reach
+#: every thread.
+NOT_EVERYWHERE = (
+    "warning: subnormal floats are not flushed to zero in all of torch's CPU threads (torch's "
+    "BLAS threads started before shapecorr.denormals.flush_denormals() ran, or this CPU "
+    "cannot flush); CPU training can slow down several-fold as the network grows confident. "
+    "Call flush_denormals() before any other torch work, or use the shapecorr command."
+)
+
+
+def flush_denormals() -> bool:
+    """Flush subnormal floats to zero, as inputs and as results, from now on in this thread
+    and in every torch CPU thread started after it (:func:`torch.set_flush_denormal`).
+
+    Returns :func:`flushed`: False when threads started earlier (those behind matrix
+    products) keep computing with subnormals, or the CPU has no such mode."""
+    torch.set_flush_denormal(True)
+    return flushed()
+
+
+def flushed() -> bool:
+    """Whether this thread and torch's CPU worker threads flush subnormals to zero.
+
+    A probe: an element-wise product and a matrix product over enough entries for torch to
+    share them among its threads, whose exact results (1e-40) are subnormal; all come out
+    zero only where every thread that took part flushes. About 0.1 s on 2 cores."""
+    x = torch.full((1 << 22,), 1e-20, dtype=torch.float32)
+    a = torch.full((512, 64), 1e-20, dtype=torch.float32)
+    return not (bool(torch.count_nonzero(x * x)) or bool(torch.count_nonzero(a @ a.T)))

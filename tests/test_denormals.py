@@ -1,0 +1,55 @@
+"""Subnormal floats flushed to zero in every torch CPU thread (:mod:`shapecorr.denormals`).
+
+The mode is per thread and fixed when a thread starts, so each case runs in a fresh process
+with two torch threads."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+import sys
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+pytestmark = pytest.mark.skipif(
+    platform.machine().lower() not in ("x86_64", "amd64"),
+    reason="FTZ/DAZ as tested here are x86's; other CPUs may flush differently or not at all",
+)
+
+START = "import torch\ntorch.set_num_threads(2)\nfrom shapecorr import denormals\n"
+
+
+def _run(code: str) -> list[str]:
+    out = subprocess.run(
+        [sys.executable, "-c", START + code], capture_output=True, text=True, check=True
+    )
+    return out.stdout.split()
+
+
+def test_torch_computes_with_subnormals_by_default():
+    assert _run("print(denormals.flushed())") == ["False"]
+
+
+def test_set_first_it_reaches_every_thread():
+    code = "print(denormals.flush_denormals())\nx = torch.full((1 << 22,), 1e-20)\n"
+    code += "a = torch.full((1024, 64), 1e-20)\nprint(int((x * x).count_nonzero()))\n"
+    code += "print(int((a @ a.T).count_nonzero()), int((x * x).sum() == 0))\n"
+    assert _run(code) == ["True", "0", "0", "1"]
+
+
+def test_set_after_a_matrix_product_it_misses_the_blas_threads():
+    """The threads behind matrix products keep the mode they started with: the probe sees
+    them, and :func:`shapecorr.train.train` logs :data:`NOT_EVERYWHERE` in that case."""
+    code = "a = torch.randn(512, 512)\na @ a\nprint(denormals.flush_denormals())\n"
+    code += "b = torch.full((512, 64), 1e-20)\nc = b @ b.T\n"
+    code += "print(int(c.count_nonzero()) > 0, int(c.count_nonzero()) < c.numel())\n"
+    assert _run(code) == ["False", "True", "True"]  # some threads flush, some do not
+
+
+def test_the_command_line_sets_it_before_any_torch_work(tmp_path):
+    code = "from shapecorr import cli\ntry:\n"
+    code += f"    cli.main(['train', '--cache', {str(tmp_path)!r}])\nexcept SystemExit as e:\n"
+    code += "    print('exit', 'no cached samples' in str(e))\nprint(denormals.flushed())\n"
+    assert _run(code) == ["exit", "True", "True"]
