@@ -87,7 +87,7 @@ def _one_blas_thread_for_children():
 
 
 #: The commands that compute with torch: they flush subnormal floats to zero in every torch
-#: thread (:mod:`shapecorr.denormals`; 3.4x a late GCNN3 training step on TOSCA).
+#: thread (:mod:`shapecorr.denormals`; 3.66x a late GCNN3 training step on TOSCA).
 TORCH_COMMANDS = ("train", "evaluate", "match", "experiment")
 
 

@@ -5,15 +5,19 @@ softmax of most wrong vertices falls below float32's smallest normal number (1.1
 At epoch 54 of GCNN3 on TOSCA, 12 % of the softmax entries of a shape and 16 % of the
 logits' gradient were subnormal. An x86 core computes with a subnormal operand or result
 in microcode, many times slower, so the classifier's backward products slowed the whole
-step: 3.4x at that epoch against the same step with subnormals flushed to zero, and
-GCNN3's TOSCA epochs grew from 120 s to 380 s over 54 epochs (``benches/denormals.py``,
-``docs/training.md``). Flushing (the CPU's FTZ and DAZ modes, :func:`torch.set_flush_denormal`)
-changes no value of magnitude 1.18e-38 or more.
+step: 15.3 s at that epoch against 4.2 s with subnormals flushed to zero (3.66x, 2 threads,
+``benches/denormals.py``). GCNN3's TOSCA epochs had grown from 120 s to 380 s over those 54
+epochs; flushed, epochs 55-60 took 75-90 s (``docs/training.md``). On FAUST the softmax
+stays normal (epoch 8 of the input linear layer: 0.00003 % subnormal), and flushing made a
+step 1.11x faster (5.70 against 5.16 s), for reasons we did not look into. Flushing (the
+CPU's FTZ and DAZ modes, :func:`torch.set_flush_denormal`) changes no value of magnitude
+1.18e-38 or more.
 
 The mode is per thread, and a thread starts with the mode of the thread that created it.
-Torch's element-wise pool follows the main thread's mode, but the BLAS threads behind its
-matrix products keep the mode they started with: so the mode must be set before the
-process's first matrix product. ``shapecorr``'s command line sets it first thing
+Torch's worker threads that started before the mode was set keep computing with subnormals
+(here: always the BLAS threads behind matrix products, in one case of three a share of an
+element-wise product), so the mode must be set before the process's first parallel torch
+operation. ``shapecorr``'s commands that run torch set it first thing
 (:func:`shapecorr.cli.main`); :func:`shapecorr.train.train` sets it too and says so when
 threads started earlier did not take it.
 """
