@@ -570,16 +570,16 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         why="The complete model with a 16-wide linear layer (+ ReLU) between the input and "
         "the first combined GC layer (the concatenation still takes the 795-d input), on "
         "the operator of t4.1-full-toolbox-r2, config and seed of t4.3-input-linear, "
-        "unit-area spectra, 6 of 100 epochs at lr 1e-3 on 2 CPU cores: 37.05, 45.11, 57.93 "
-        "and 61.80 % after epochs 1, 2, 5 and 6, below the complete model at every epoch "
-        "(38.58, 48.58, 63.24, 65.07; 1.5 to 5.3 points) and below one combined GC layer "
-        "until epoch 6 (37.84, 47.22, 58.40, 59.98), where the thesis has the two rows "
-        "level after 100 (73.59 against 73.61 %). It trains almost as well (training "
-        "accuracy 81.4 against 83.3 % after 6) but tests worse (test loss 1.49 against "
-        "1.27). Our guess, not tested: the width of 16, our choice after GCNN3's LIN16 "
-        "(the thesis gives none), narrows what the GC layers see. 92.7 % within 0.05 "
-        "√area, mean error 0.041. Still rising, 3.9 points over epoch 6. 689-761 s per "
-        "epoch.",
+        "unit-area spectra, 10 of 100 epochs at lr 1e-3 on 2 CPU cores: 37.05, 45.11, 61.80, "
+        "65.85 and 65.54 % after epochs 1, 2, 6, 8 and 10, below the complete model at every "
+        "epoch (38.58, 48.58, 65.07, 68.77, 71.61; 1.5 to 6.1 points), where the thesis has "
+        "the two rows level after 100 (73.59 against 73.61 %). Behind the adjusted linear "
+        "layer after every epoch but 6 and 8 (1.94 after 10, 67.48 %), ahead of one combined "
+        "GC layer from epoch 6 (63.90 after 10). It slowed after epoch 8 (65.85, 64.93, "
+        "65.54 %; test loss 1.26, 1.30, 1.27) while training accuracy rose to 88.8 % (the "
+        "complete model: 90.7). Our guess, not tested: the width of 16, our choice after "
+        "GCNN3's LIN16 (the thesis gives none), narrows what the GC layers see. 94.0 % within "
+        "0.05 √area, mean error 0.036. 432-901 s per epoch.",
     ),
     Experiment(
         "t4.3-adjusted-linear", "4.3", "Adjusted linear layer", "train", 71.66, "adjusted_linear"
@@ -595,19 +595,19 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the ablation on the operator where the complete model "
         "passes the thesis",
-        why="The complete model with a 64-wide linear layer (+ ReLU) between each combined GC "
-        "layer and the concatenation (the width is our choice; the thesis gives none), on "
-        "the operator of t4.1-full-toolbox-r2, config and seed of t4.3-adjusted-linear, "
-        "unit-area spectra, 10 of 100 epochs at lr 1e-3 on 2 CPU cores: 38.43, 61.44 and "
-        "67.48 % after epochs 1, 6 and 10, below the complete model at every epoch (38.58, "
-        "65.07, 71.61; 0.15 to 4.93 points) as in the thesis (71.66 against 73.61 % after "
-        "100), and 0.36 below the input linear layer after 6 (61.80; it ran 6), the thesis's "
-        "order of the three rows. It fits the training shapes less well than the complete "
-        "model (training accuracy 87.2 against 90.7 % after 10; test loss 1.09 against "
-        "0.97). Ahead of one combined GC layer from epoch 5 (63.90 after 10), 0.34 behind two "
-        "(67.82). 95.6 % within 0.05 √area, mean error 0.026. Still rising, 1.4 points over "
-        "epoch 10. Epoch 1 took 1443 s beside another training, epochs 2-10 547-723 s alone "
-        "(7-8 with THP_MEM_ALLOC_ENABLE=1, the others without).",
+        why="The complete model with a 64-wide linear layer (+ ReLU) between each combined GC layer"
+        " and the concatenation (the width is our choice; the thesis gives none), on the "
+        "operator of t4.1-full-toolbox-r2, config and seed of t4.3-adjusted-linear, unit-area "
+        "spectra, 10 of 100 epochs at lr 1e-3 on 2 CPU cores: 38.43, 61.44 and 67.48 % after "
+        "epochs 1, 6 and 10, below the complete model at every epoch (38.58, 65.07, 71.61; 0.15"
+        " to 4.93 points) as in the thesis (71.66 against 73.61 % after 100); 0.36 below the "
+        "input linear layer after 6 (61.80), the thesis's order of the three rows, and 1.94 "
+        "above it after 10 (65.54). It fits the training shapes less well than the complete "
+        "model (training accuracy 87.2 against 90.7 % after 10; test loss 1.09 against 0.97). "
+        "Ahead of one combined GC layer from epoch 5 (63.90 after 10), 0.34 behind two (67.82)."
+        " 95.6 % within 0.05 √area, mean error 0.026. Still rising, 1.4 points over epoch 10. "
+        "Epoch 1 took 1443 s beside another training, epochs 2-10 547-723 s alone (7-8 with "
+        "THP_MEM_ALLOC_ENABLE=1, the others without).",
     ),
     # Table 4.5: several classes (TOSCA cats, dogs, horses; 251-d input)
     Experiment(
