@@ -12,13 +12,6 @@ import trimesh
 
 REPO = Path(__file__).resolve().parents[1]
 
-try:  # as the shapecorr command does, before torch starts a thread (shapecorr.denormals)
-    from shapecorr.denormals import flush_denormals
-except ImportError:  # torch is an optional extra
-    pass
-else:
-    flush_denormals()
-
 
 def one_blas_thread():
     """A context with BLAS on one thread: multi-threaded BLAS spinning on shared cores runs

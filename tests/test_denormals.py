@@ -48,8 +48,17 @@ def test_set_after_a_matrix_product_it_misses_the_blas_threads():
     assert _run(code) == ["False", "True", "True"]  # some threads flush, some do not
 
 
-def test_the_command_line_sets_it_before_any_torch_work(tmp_path):
-    code = "from shapecorr import cli\ntry:\n"
-    code += f"    cli.main(['train', '--cache', {str(tmp_path)!r}])\nexcept SystemExit as e:\n"
-    code += "    print('exit', 'no cached samples' in str(e))\nprint(denormals.flushed())\n"
-    assert _run(code) == ["exit", "True", "True"]
+def test_flushing_restores_the_calling_thread():
+    """Inside the block every thread flushes; after it the calling thread computes with
+    subnormals again, as Python's floats (and Hypothesis, which checks) expect."""
+    code = "print(denormals.this_thread_flushes())\nwith denormals.flushing() as everywhere:\n"
+    code += "    print(everywhere, denormals.this_thread_flushes(), denormals.flushed())\n"
+    code += "print(denormals.this_thread_flushes())\n"
+    assert _run(code) == ["False", "True", "True", "True", "False"]
+
+
+def test_the_command_line_flushes_from_before_any_torch_work():
+    code = "from shapecorr import cli\n"
+    code += "cli.train_command = lambda ns: print(denormals.flushed()) or 0\n"
+    code += "print(cli.main(['train']), denormals.this_thread_flushes())\n"
+    assert _run(code) == ["True", "0", "False"]

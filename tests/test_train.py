@@ -17,6 +17,7 @@ from conftest import precomputed_cache
 torch = pytest.importorskip("torch")
 
 from shapecorr import cache, datasets, evaluate, network, train  # noqa: E402
+from shapecorr.denormals import NOT_EVERYWHERE, this_thread_flushes  # noqa: E402
 from shapecorr.interrupt import StopAtCheckpoint  # noqa: E402
 
 N_VERTICES = 1000
@@ -39,9 +40,17 @@ def _weights(run):
 
 
 def test_training_learns_far_above_chance(cache_dir, tmp_path):
+    flushing = []  # the calling thread's mode at each step
+    assert not this_thread_flushes()
     rows = train.train(
-        cache_dir, tmp_path / "run", NET, dataclasses.replace(TRAIN, epochs=25), progress=False
+        cache_dir,
+        tmp_path / "run",
+        NET,
+        dataclasses.replace(TRAIN, epochs=25),
+        progress=False,
+        after_step=lambda epoch, step: flushing.append(this_thread_flushes()),
     )
+    assert all(flushing) and not this_thread_flushes()  # subnormals flushed for the run only
     chance = 1 / N_VERTICES
     assert rows[-1]["train_loss"] < rows[0]["train_loss"]
     assert rows[-1]["test_accuracy"] > 50 * chance, rows[-1]
@@ -163,7 +172,9 @@ def test_a_signal_stops_the_run_at_its_next_checkpoint_and_resume_finishes_it(ca
             train.train(cache_dir, stopped, NET, TRAIN, progress=False, **kw)
         assert signal.getsignal(signal.SIGTERM) is before  # a second signal acts at once
     assert (info.value.epochs, info.value.configured, stop.exit_code) == (1, 3, 143)
-    assert messages[0].startswith("SIGTERM: finishing the epoch")
+    # What ran before in this process decides whether the subnormals warning comes first.
+    told = [m for m in messages if m != NOT_EVERYWHERE]
+    assert told[0].startswith("SIGTERM: finishing the epoch")
     assert torch.load(stopped / "last.pt", weights_only=False)["epoch"] == 0
     assert len((stopped / "metrics.csv").read_text().splitlines()) == 2  # header, epoch 1
     assert not (stopped / "model.pt").exists()

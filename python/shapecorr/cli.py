@@ -87,7 +87,7 @@ def _one_blas_thread_for_children():
 
 
 #: The commands that compute with torch: they flush subnormal floats to zero in every torch
-#: thread (:mod:`shapecorr.denormals`; 3.66x a late GCNN3 training step on TOSCA).
+#: thread while they run (:mod:`shapecorr.denormals`; 3.66x a late GCNN3 step on TOSCA).
 TORCH_COMMANDS = ("train", "evaluate", "match", "experiment")
 
 
@@ -491,10 +491,6 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--device", default="auto")
 
     ns = parser.parse_args(argv)
-    if ns.command in TORCH_COMMANDS:
-        from shapecorr.denormals import flush_denormals
-
-        flush_denormals()  # before torch starts its threads, which keep the mode they start with
     ns.command_line = "shapecorr " + " ".join(sys.argv[1:] if argv is None else argv)
     commands_by_name = {
         "precompute": precompute_command,
@@ -505,7 +501,13 @@ def main(argv: list[str] | None = None) -> int:
         "experiment": experiment_command,
         "report": report_command,
     }
-    return commands_by_name[ns.command](ns)
+    subnormals = contextlib.nullcontext()
+    if ns.command in TORCH_COMMANDS:  # before torch starts its threads, which keep their mode
+        from shapecorr.denormals import flushing
+
+        subnormals = flushing()
+    with subnormals:
+        return commands_by_name[ns.command](ns)
 
 
 if __name__ == "__main__":

@@ -19,10 +19,16 @@ Torch's worker threads that started before the mode was set keep computing with 
 element-wise product), so the mode must be set before the process's first parallel torch
 operation. ``shapecorr``'s commands that run torch set it first thing
 (:func:`shapecorr.cli.main`); :func:`shapecorr.train.train` sets it too and says so when
-threads started earlier did not take it.
+threads started earlier did not take it. Both put the calling thread back in the mode it
+had when they return (:func:`flushing`): code that needs IEEE subnormals there (Python's
+own floats, NumPy, Hypothesis, which refuses to run without them) finds them again.
 """
 
 from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Iterator
 
 import torch
 
@@ -44,6 +50,25 @@ def flush_denormals() -> bool:
     products) keep computing with subnormals, or the CPU has no such mode."""
     torch.set_flush_denormal(True)
     return flushed()
+
+
+@contextlib.contextmanager
+def flushing() -> Iterator[bool]:
+    """Subnormals flushed to zero within the block (:func:`flush_denormals`, whose answer
+    it yields); after it, the calling thread computes with them again if it did before.
+    Torch threads started within the block keep flushing."""
+    before = this_thread_flushes()
+    try:
+        yield flush_denormals()
+    finally:
+        torch.set_flush_denormal(before)
+
+
+def this_thread_flushes() -> bool:
+    """Whether the calling thread flushes subnormals to zero: half the smallest normal
+    double, computed here, comes out 0."""
+    smallest = sys.float_info.min  # read at run time: a literal quotient would be folded
+    return smallest / 2 == 0.0
 
 
 def flushed() -> bool:

@@ -19,6 +19,7 @@ shape with DistributedDataParallel; rank 0 writes the files.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import sys
@@ -34,7 +35,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shapecorr import cache
-from shapecorr.denormals import NOT_EVERYWHERE, flush_denormals
+from shapecorr.denormals import NOT_EVERYWHERE, flushing
 from shapecorr.layers import TorchPatchOperator
 from shapecorr.network import NetworkConfig, TrainConfig, build_model, select_descriptors
 
@@ -339,9 +340,9 @@ def train(
     files, each while the step before it runs (:func:`load_shapes`): the same training in
     less memory (FAUST at 3 %: the patch matrices held are 7.4 GB).
 
-    On the CPU, subnormal floats are flushed to zero from here on
-    (:func:`shapecorr.denormals.flush_denormals`; ``log`` says when torch's threads started
-    too early to take it).
+    On the CPU, subnormal floats are flushed to zero while it trains, and the calling
+    thread's mode is restored after (:func:`shapecorr.denormals.flushing`; ``log`` says when
+    torch's threads started too early to take it).
 
     ``should_stop()`` is asked after each epoch; when it says yes (on one rank at least) the
     run stops once that epoch is checkpointed and raises :class:`TrainingStopped`, writing no
@@ -360,8 +361,50 @@ def train(
         log(f"{run} has trained its {training.epochs} epochs already")
         return rows
     dev = resolve_device(device)
-    if dev.type == "cpu" and not flush_denormals():  # a confident softmax is mostly subnormal
-        log(NOT_EVERYWHERE)
+    # On the CPU a confident softmax is largely subnormal: flushed, for this run only.
+    with flushing() if dev.type == "cpu" else contextlib.nullcontext(True) as everywhere:
+        if not everywhere:
+            log(NOT_EVERYWHERE)
+        return _fit(
+            cache_dir,
+            run,
+            ckpt,
+            dev,
+            network,
+            training,
+            config_text=config_text,
+            resume=resume,
+            progress=progress,
+            log=log,
+            after_step=after_step,
+            operator_memory=operator_memory,
+            precision=precision,
+            operators_on_disk=operators_on_disk,
+            should_stop=should_stop,
+        )
+
+
+def _fit(
+    cache_dir,
+    run: Path,
+    ckpt: dict | None,
+    dev: torch.device,
+    network: NetworkConfig,
+    training: TrainConfig,
+    *,
+    config_text: str | None,
+    resume: bool,
+    progress: bool,
+    log: Callable[[str], None],
+    after_step: Callable[[int, int], None] | None,
+    operator_memory: float,
+    precision: str,
+    operators_on_disk: bool,
+    should_stop: Callable[[], bool] | None,
+) -> list[dict]:
+    """:func:`train` on ``dev`` once its arguments are checked: ``ckpt`` is ``run/last.pt``
+    read (None for a fresh run) and has epochs left to train."""
+    last = run / "last.pt"
     rank, world = _distributed(dev)
     if world > 1 and dev.type == "cuda":
         dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
