@@ -727,16 +727,19 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the operator on which GCNN3 reaches 51.80 % on FAUST "
         "(t4.1-gcnn3-toolbox-r2); its 150-d geometry vector",
-        why="54 of 100 epochs, the config and seed of t4.5-gcnn3, unit-area spectra "
-        "(t4.5-gcnn3: unit diameter), lr 1e-3 to epoch 50 and 1e-4 after. A slow start as on "
-        "the soft operator, then a climb: 0.47, 2.26 and 7.55 % after epochs 5, 10 and 15 "
-        "against 0.37, 0.81 and 1.36 there; 26.03 after 30, 40.05 % after 50. The decay added "
-        "7.7 points in four epochs (45.36, 46.93, 47.22, 47.76 %; the 251-d network gained 1.2 "
-        "from it): 47.76 % after 54, 2.53 points above the thesis's 45.23 after its 100, test "
-        "loss 3.25, training accuracy 82.3 %. 66.5 % within 0.05 √area, mean error 0.130; "
-        "cat2 44.39, cat7 29.55, dog6 52.42, horse6 64.68 %. Behind the 251-d network on the "
-        "same operator at every epoch (51.45 % after 54, t4.5-full-toolbox-r2), as in the "
-        "thesis, by 3.7 points instead of the thesis's 15.6. 118-380 s per epoch, alone.",
+        why="85 of 100 epochs, the config and seed of t4.5-gcnn3, unit-area spectra (t4.5-gcnn3: "
+        "unit diameter), lr 1e-3 to epoch 50 and 1e-4 after. A slow start as on the soft "
+        "operator, then a climb: 0.47, 2.26 and 7.55 % after epochs 5, 10 and 15 against 0.37, "
+        "0.81 and 1.36 there; 26.03 after 30, 40.05 % after 50. The decay added 7.7 points in "
+        "four epochs (47.76 % after 54; the 251-d network gained 1.2 from it), then 1.2 over "
+        "epochs 55-85 (best 49.06 after 80) while training accuracy rose from 82.3 to 89.6 % "
+        "and test loss from 3.25 to 4.07: 48.98 % after 85, 3.75 points above the thesis's "
+        "45.23 after its 100. 66.7 % within 0.05 √area, mean error 0.130; cat2 47.37, cat7 "
+        "28.97, dog6 54.00, horse6 65.58 %. Behind the 251-d network on the same operator "
+        "(51.18 % after its 56, t4.5-full-toolbox-r2), as in the thesis, by 2.2 points instead "
+        "of the thesis's 15.6. Epochs 31-54 slowed from 153 to 380 s with subnormal floats in a"
+        " confident softmax; flushed to zero (shapecorr.denormals), epochs 55-85 took 75-189 s "
+        "(over 103 only beside tests or CI).",
     ),
     Experiment(
         "t4.5-full",
