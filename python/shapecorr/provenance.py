@@ -14,8 +14,8 @@ def machine() -> dict:
     """CPU model, cores, GPU (when torch sees one), Python, and torch's huge-page switch for
     CPU tensors (``THP_MEM_ALLOC_ENABLE``, which made a CPU training step up to 1.5x faster
     in ``benches/train_step.py --thp``; None when unset) and whether torch's CPU threads
-    flush subnormal floats to zero (:mod:`shapecorr.denormals`; False in a record trained
-    before shapecorr did)."""
+    flush subnormal floats to zero (:mod:`shapecorr.denormals`). Both are the calling
+    process's at the time: a record made by resuming a run says how its last epochs ran."""
     info = {
         "cores": os.cpu_count(),
         "python": platform.python_version(),
