@@ -15,7 +15,7 @@ def machine() -> dict:
     CPU tensors (``THP_MEM_ALLOC_ENABLE``, which made a CPU training step up to 1.5x faster
     in ``benches/train_step.py --thp``; None when unset) and whether torch's CPU threads
     flush subnormal floats to zero (:mod:`shapecorr.denormals`). Both are the calling
-    process's at the time: a record made by resuming a run says how its last epochs ran."""
+    process's, which may have trained only the last epochs of a record, or none."""
     info = {
         "cores": os.cpu_count(),
         "python": platform.python_version(),
