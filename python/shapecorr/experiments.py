@@ -871,6 +871,20 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "does not generalise even within a class on this input (t4.5-full). The thesis calls "
         "its own result on this task 'not satisfiable'.",
     ),
+    Experiment(
+        "t4.5-horses-toolbox-r2",
+        "4.5",
+        "Our method on the toolbox's patch operator at 2 %, trained on cats + dogs, tested on "
+        "horses",
+        "train",
+        None,
+        config="tosca",
+        dataset="tosca_horses_7k",
+        radius=0.02,
+        interpolation="toolbox",
+        note="the thesis describes this task but gives no number; the operator of "
+        "t4.5-full-toolbox-r2",
+    ),
     # Robustness: trained on the registrations, scored on FAUST_5k
     Experiment(
         "remesh-full",
