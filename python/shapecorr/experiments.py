@@ -885,6 +885,19 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         note="the thesis describes this task but gives no number; the operator of "
         "t4.5-full-toolbox-r2",
     ),
+    Experiment(
+        "t4.5-horses-shot-toolbox-r2",
+        "4.5",
+        "Our method with SHOT on the toolbox's patch operator at 2 %, trained on cats + dogs, "
+        "tested on horses",
+        "train",
+        None,
+        config="tosca_shot",
+        dataset="tosca_horses_7k",
+        radius=0.02,
+        interpolation="toolbox",
+        note="not in the thesis: the 795-d input of t4.5-full-shot on an unseen class",
+    ),
     # Robustness: trained on the registrations, scored on FAUST_5k
     Experiment(
         "remesh-full",
