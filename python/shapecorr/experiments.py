@@ -898,6 +898,25 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="not in the thesis: the 795-d input of t4.5-full-shot on an unseen class",
     ),
+    Experiment(
+        "t4.5-horses-forest",
+        "4.5",
+        "Random forest, trained on cats + dogs, tested on horses",
+        "forest",
+        None,
+        dataset="tosca_horses_7k",
+        note="not in the thesis: the per-vertex peer of the networks on the unseen class",
+    ),
+    Experiment(
+        "t4.5-horses-forest-251",
+        "4.5",
+        "Random forest on the 251-d input, trained on cats + dogs, tested on horses",
+        "forest",
+        None,
+        dataset="tosca_horses_7k",
+        note="not in the thesis: geometry vector + HKS, the networks' input, on the unseen class",
+        options=("--descriptors", "gv", "hks"),
+    ),
     # Robustness: trained on the registrations, scored on FAUST_5k
     Experiment(
         "remesh-full",
