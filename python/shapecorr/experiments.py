@@ -867,9 +867,13 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         config="tosca",
         dataset="tosca_horses_7k",
         note="the thesis describes this task but gives no number",
-        why="8 of 100 epochs on the 251-d input; no horse is seen in training, and the network "
-        "does not generalise even within a class on this input (t4.5-full). The thesis calls "
-        "its own result on this task 'not satisfiable'.",
+        why="15 of 100 epochs on the 251-d input, unit-area spectra: no horse is seen in "
+        "training, and every method fails on them (the next rows). 0.22 % exact, 6.3 % within "
+        "0.05 √area, mean error 0.412, where a uniformly random map has 0.01 %, 1.1 % and 0.604 "
+        "(benches/chance_map.py); test accuracy 0.18-0.25 % from epoch 2 while the test loss "
+        "rises from 7.64 after 3 to 9.44 and training accuracy to 26.6 %. After 8 epochs at unit"
+        " diameter it had 0.12 %. The thesis calls its own result on this task 'not "
+        "satisfiable'.",
     ),
     Experiment(
         "t4.5-horses-toolbox-r2",
@@ -884,6 +888,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         interpolation="toolbox",
         note="the thesis describes this task but gives no number; the operator of "
         "t4.5-full-toolbox-r2",
+        why="15 of 100 epochs, the config and seed of t4.5-horses, on the operator on which "
+        "the same network reaches 51.18 % across the three classes with horses in training "
+        "(t4.5-full-toolbox-r2; horse6 61.24 % exact, 78.9 % within 0.05 √area): on the 8 "
+        "unseen horses 0.31 % exact, 8.7 % within 0.05 √area, mean error 0.442 (a uniformly "
+        "random map: 0.01 %, 1.1 %, 0.604, benches/chance_map.py). The test loss is lowest "
+        "after epoch 3 (7.72) and rises to 9.80, above the 8.84 of a uniform guess, while "
+        "training accuracy climbs to 43.0 %: what the network learns of cats and dogs does not "
+        "carry over, so more epochs would not help. A forest on the same 251 dimensions does "
+        "as well (0.38 %, 9.2 %). 68-89 s per epoch alone.",
     ),
     Experiment(
         "t4.5-horses-shot-toolbox-r2",
@@ -897,6 +910,15 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         radius=0.02,
         interpolation="toolbox",
         note="not in the thesis: the 795-d input of t4.5-full-shot on an unseen class",
+        why="15 of 100 epochs, config tosca_shot, seed 0, the cache of t4.5-horses-toolbox-r2: "
+        "SHOT doubles what the 251-d network finds on the unseen horses (0.67 against 0.31 % "
+        "exact, 16.3 against 8.7 % within 0.05 √area, mean error 0.363 against 0.442), the "
+        "best of the horse rows and still far from useful: with horses in training the 795-d "
+        "network had 78.77 % exact on horse6 (t4.5-full-shot, soft 1 % operator). Test "
+        "accuracy 0.62-0.78 % from epoch 2 on, test loss lowest after 2 (7.49) and 9.25 after "
+        "15, training accuracy 92.9 %. The forest on the same 795 dimensions has 0.45 % and "
+        "11.5 %. 89-115 s per epoch after the first two (252 and 145 s, beside a precompute "
+        "and the forests at nice 19).",
     ),
     Experiment(
         "t4.5-horses-forest",
@@ -906,6 +928,12 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         None,
         dataset="tosca_horses_7k",
         note="not in the thesis: the per-vertex peer of the networks on the unseen class",
+        why="16 trees on all 795 descriptor dimensions of the 20 cats and dogs, scored on the 8 "
+        "horses: 0.45 % exact, 11.5 % within 0.05 √area, mean error 0.403 (a uniformly "
+        "random map: 0.01 %, 1.1 %, 0.604, benches/chance_map.py), against 48.66 % exact "
+        "with horses in training (t4.5-forest). About what the networks find here; our "
+        "reading: the descriptors of a horse are not those of the dog or cat point it "
+        "corresponds to, so no classifier on them carries over.",
     ),
     Experiment(
         "t4.5-horses-forest-251",
@@ -916,6 +944,10 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         dataset="tosca_horses_7k",
         note="not in the thesis: geometry vector + HKS, the networks' input, on the unseen class",
         options=("--descriptors", "gv", "hks"),
+        why="The forest of t4.5-horses-forest on the 251 dimensions the thesis's networks get: "
+        "0.38 % exact, 9.2 % within 0.05 √area, mean error 0.449, level with the 251-d "
+        "network on the toolbox's operator (0.31 %, 8.7 %); with horses in training 14.74 % "
+        "(t4.5-forest-251).",
     ),
     # Robustness: trained on the registrations, scored on FAUST_5k
     Experiment(
