@@ -69,10 +69,9 @@ def main() -> None:
     )
     shapes = {}
     for path in cache_files(cache_dir):
-        meta = cache.read_meta(path)
-        if meta.get("split") == "test":
-            with np.load(path, allow_pickle=False) as z:
-                shapes[meta.get("name", path.stem)] = z["labels"].astype(np.int64)
+        if cache.read_meta(path).get("split") == "test":
+            _, _, labels, meta = cache.read_descriptors(path)
+            shapes[meta.get("name", path.stem)] = labels.astype(np.int64)
     if not shapes:
         raise SystemExit(f"no test shapes in {cache_dir}")
     per_shape = {name: chance_scores(lab, geodesics) for name, lab in sorted(shapes.items())}
