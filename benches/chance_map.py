@@ -24,9 +24,8 @@ from pathlib import Path
 import numpy as np
 from common import machine_info, write_json
 
-from shapecorr import cache, metrics
+from shapecorr import baselines, metrics
 from shapecorr.evaluate import reference_mesh
-from shapecorr.train import cache_files
 
 THRESHOLDS = (0.01, 0.05, 0.1)  # × √area of the reference
 
@@ -67,13 +66,8 @@ def main() -> None:
     geodesics = metrics.ReferenceGeodesics.from_mesh(
         reference_mesh(cache_dir), cache_dir / "geodesics"
     )
-    shapes = {}
-    for path in cache_files(cache_dir):
-        if cache.read_meta(path).get("split") == "test":
-            _, _, labels, meta = cache.read_descriptors(path)
-            shapes[meta.get("name", path.stem)] = labels.astype(np.int64)
-    if not shapes:
-        raise SystemExit(f"no test shapes in {cache_dir}")
+    # The test shapes' labels, read as the baselines read them (one setup, each shape once).
+    shapes = {meta["name"]: labels for *_, labels, meta in baselines._cached(cache_dir, "test")}
     per_shape = {name: chance_scores(lab, geodesics) for name, lab in sorted(shapes.items())}
     pooled = chance_scores(np.concatenate(list(shapes.values())), geodesics)
     cols = "  ".join(f"≤{tau:g}" for tau in THRESHOLDS)
