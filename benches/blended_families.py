@@ -5,7 +5,7 @@
     python benches/blended_families.py --figure      # the test's bent synthetic figure
 
 For each source shape, the families of candidate maps into the cache's reference come from
-:func:`shapecorr.blended.candidate_families`, as the baseline builds them; for each of the
+:func:`shapecorr.baselines.blended.candidate_families`, as the baseline builds them; for each of the
 ``--families`` with the most coverage, the family's blend is scored by everything the selection
 rule could use (coverage, blend confidence, the best Möbius vote, and three geodesic
 distortions of the blend, in √area units: among the samples, from the samples to every
@@ -22,7 +22,11 @@ from pathlib import Path
 import numpy as np
 
 import shapecorr_rs as sc
-from shapecorr import baselines, blended, cache, datasets, metrics
+from shapecorr import cache
+from shapecorr.baselines import blended
+from shapecorr.cache import CacheDir
+from shapecorr.data import datasets
+from shapecorr.evaluation import metrics
 
 
 def family_scores(source, target, distances, truth, config: blended.BlendedConfig):
@@ -100,12 +104,14 @@ def main() -> None:
         return
     names = ns.shapes.split(",")
     labels = {
-        s[4]["name"]: s[3] for s in baselines._cached(ns.cache, ns.split) if s[4]["name"] in names
+        s[4]["name"]: s[3]
+        for s in CacheDir(ns.cache).descriptors(ns.split)
+        if s[4]["name"] in names
     }
     missing = sorted(set(names) - set(labels))
     if missing:
         raise SystemExit(f"not among the {ns.split} shapes of {ns.cache}: {', '.join(missing)}")
-    meshes = baselines._meshes(ns.cache, {n: len(lab) for n, lab in labels.items()}, None)
+    meshes = CacheDir(ns.cache).meshes({n: len(lab) for n, lab in labels.items()}, None)
     ref_v, ref_f = cache.read_reference(ns.cache)
     geodesics = metrics.ReferenceGeodesics.from_mesh(
         sc.Mesh(ref_v, ref_f), Path(ns.cache) / "geodesics"

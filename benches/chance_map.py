@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 from common import machine_info, write_json
 
-from shapecorr import baselines, metrics
-from shapecorr.evaluate import reference_mesh
+from shapecorr.cache import CacheDir
+from shapecorr.evaluation import metrics
+from shapecorr.evaluation.scoring import reference_mesh
 
 THRESHOLDS = (0.01, 0.05, 0.1)  # × √area of the reference
 
@@ -67,7 +68,7 @@ def main() -> None:
         reference_mesh(cache_dir), cache_dir / "geodesics"
     )
     # The test shapes' labels, read as the baselines read them (one setup, each shape once).
-    shapes = {meta["name"]: labels for *_, labels, meta in baselines._cached(cache_dir, "test")}
+    shapes = {meta["name"]: labels for *_, labels, meta in CacheDir(cache_dir).descriptors("test")}
     per_shape = {name: chance_scores(lab, geodesics) for name, lab in sorted(shapes.items())}
     pooled = chance_scores(np.concatenate(list(shapes.values())), geodesics)
     cols = "  ".join(f"≤{tau:g}" for tau in THRESHOLDS)

@@ -9,8 +9,8 @@ import platform
 from pathlib import Path
 
 import shapecorr_rs as sc
-from shapecorr import provenance
-from shapecorr.datasets import data_root
+from shapecorr.data.datasets import data_root
+from shapecorr.runtime import provenance
 
 FAUST_REL = Path("MPI-FAUST") / "training" / "registrations" / "tr_reg_000.ply"
 
@@ -35,7 +35,7 @@ def load(mesh_arg: str | None) -> tuple[sc.Mesh, str]:
 
 def machine_info() -> dict:
     """CPU model, usable cores, load average at the start, Python and platform (and the GPU
-    when torch sees one), from :func:`shapecorr.provenance.machine` plus what a timing
+    when torch sees one), from :func:`shapecorr.runtime.provenance.machine` plus what a timing
     needs."""
     base = provenance.machine()
     try:

@@ -5,10 +5,10 @@
 
 ``RUN`` is a training run's folder (its ``last.pt``: the network, its weights and Adam's
 state after the run's latest epoch) and ``FILE.npz`` one training sample of the cache it was
-trained on. The step is :func:`shapecorr.train.step_loss`, backward and Adam's step, as
+trained on. The step is :func:`shapecorr.training.loop.step_loss`, backward and Adam's step, as
 ``shapecorr train`` takes it. Each side runs in its own process, because the mode is per
 thread and fixed when torch's threads start: ``flushed`` calls
-:func:`shapecorr.denormals.flush_denormals` first thing, ``unflushed`` leaves torch's
+:func:`shapecorr.runtime.denormals.flush_denormals` first thing, ``unflushed`` leaves torch's
 default (x86 computes with subnormals, in microcode). Both start from the checkpoint with
 the same dropout seed, so their first losses agree.
 
@@ -36,16 +36,16 @@ def run_side(args) -> dict:
     """Time one side (``args.only``) in this process."""
     import torch
 
-    from shapecorr import denormals
+    from shapecorr.runtime import denormals
 
     if args.only == "flushed":
         denormals.flush_denormals()  # before any torch thread starts
     if args.threads:
         torch.set_num_threads(args.threads)
     from shapecorr import cache
-    from shapecorr.layers import TorchPatchOperator
-    from shapecorr.network import NetworkConfig, build_model, select_descriptors
-    from shapecorr.train import Shape, step_loss
+    from shapecorr.nn.layers import TorchPatchOperator
+    from shapecorr.nn.network import NetworkConfig, build_model, select_descriptors
+    from shapecorr.training.loop import Shape, step_loss
 
     ckpt = torch.load(Path(args.run) / "last.pt", map_location="cpu", weights_only=False)
     net = NetworkConfig(**ckpt["network"])

@@ -30,7 +30,10 @@ from pathlib import Path
 import numpy as np
 from common import machine_info, write_json
 
-from shapecorr import cache, datasets, precompute, spectral
+from shapecorr import cache
+from shapecorr.cache import precompute
+from shapecorr.data import datasets
+from shapecorr.features import spectral
 
 PAIRS = (
     ("faust", "tr_reg_000", "tr_reg_001"),  # one subject
@@ -67,7 +70,7 @@ def main() -> None:
         if (ds_name, name) not in spectra:
             ds = loaded.setdefault(ds_name, datasets.by_name(ds_name))
             sample = next(s for s in ds.samples if s.name == name)
-            mesh = precompute._mesh(sample)[0]
+            mesh = precompute.sample_mesh(sample)[0]
             s = precompute.sample_spectrum(sample, Path(KEPT[ds_name]), config, keep=False)
             spectra[ds_name, name] = (mesh, sample.arrays()[0], s)
         return spectra[ds_name, name]

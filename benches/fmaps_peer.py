@@ -29,7 +29,10 @@ import numpy as np
 from common import machine_info, write_json
 
 import shapecorr_rs as sc
-from shapecorr import cache, datasets, fmaps, metrics
+from shapecorr import cache
+from shapecorr.data import datasets
+from shapecorr.evaluation import metrics
+from shapecorr.features import fmaps
 
 
 def _pyfm_pipeline(v_t, f_t, v_s, f_s, k_init: int, k_final: int, descr=None) -> np.ndarray:

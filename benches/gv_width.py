@@ -23,7 +23,12 @@ from pathlib import Path
 import numpy as np
 from common import machine_info, write_json
 
-from shapecorr import cache, datasets, forest, metrics, precompute, spectral
+from shapecorr import cache
+from shapecorr.baselines import forest
+from shapecorr.cache import precompute
+from shapecorr.data import datasets
+from shapecorr.evaluation import metrics
+from shapecorr.features import spectral
 
 THESIS = (300, 150)  # eigenvalues, B-splines
 WIDTHS = ((300, 50), (300, 30), (300, 20), (300, 10), (100, 150), (100, 50))

@@ -31,7 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = """
 import dataclasses, json, resource, sys, time, torch
-from shapecorr import network, train
+from shapecorr.nn import network
+from shapecorr.training import loop as train
 cache, run, config, budget, on_disk = sys.argv[1:6]
 net, training = network.load_config(config)
 training = dataclasses.replace(training, epochs=1)
@@ -60,10 +61,10 @@ def subset(cache: Path, n_train: int, n_test: int, into: Path) -> list[str]:
     """Link the first ``n_train`` training and ``n_test`` test files of ``cache`` into
     ``into``; returns their names."""
     sys.path.insert(0, str(ROOT / "python"))
-    from shapecorr import train
+    from shapecorr.cache import CacheDir
 
     picked, want = [], {"train": n_train, "test": n_test}
-    for path, meta in train.cache_metas(cache):
+    for path, meta in CacheDir(cache).metas():
         split = meta.get("split", "train")
         if want.get(split, 0) > 0:
             want[split] -= 1

@@ -72,7 +72,7 @@ from common import (  # benches/common.py (the script folder is on sys.path)
 )
 
 import shapecorr_rs as sc
-from shapecorr import spectral
+from shapecorr.features import spectral
 
 PIPELINES = ("ours", "pyfm", "diffusionnet")
 STAGES = ("laplacian", "eigen", "hks")

@@ -1,5 +1,5 @@
 """The spectral patch operator that the default GC layers multiply by: ours (Nθ sparse matrices
-on one shared index pattern, :class:`shapecorr.layers.SpectralPatchOperator`) against the flat
+on one shared index pattern, :class:`shapecorr.nn.layers.SpectralPatchOperator`) against the flat
 form it replaced (one sparse matrix of 30 entries per linked (v, ρ, u), the same numbers
 expanded; commit 4b7b32f and before), on the same patch operator in the same run.
 
@@ -30,7 +30,7 @@ from common import load, machine_info, write_json  # benches/common.py
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
 
-from shapecorr.layers import (  # noqa: E402
+from shapecorr.nn.layers import (  # noqa: E402
     SpectralPatchOperator,
     _components,
     _csr_to_torch,

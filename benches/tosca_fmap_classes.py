@@ -27,7 +27,10 @@ import numpy as np
 from common import machine_info, write_json
 
 import shapecorr_rs as sc
-from shapecorr import cache, datasets, fmaps, metrics
+from shapecorr import cache
+from shapecorr.data import datasets
+from shapecorr.evaluation import metrics
+from shapecorr.features import fmaps
 
 PAIRS = (
     ("cat2", "cat0"),

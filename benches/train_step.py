@@ -5,8 +5,8 @@
         [--layers] [--bf16] [--json OUT|-]
 
 A step is forward, softmax cross-entropy over all V vertices, backward and one Adam step. Ours
-is :func:`shapecorr.network.build_model`: spectral GC layers with the precomputed transposes
-of :mod:`shapecorr.layers`, and a classifier that skips the gradient of the raw input. The
+is :func:`shapecorr.nn.network.build_model`: spectral GC layers with the precomputed transposes
+of :mod:`shapecorr.nn.layers`, and a classifier that skips the gradient of the raw input. The
 reference computes the same function the direct way: patches through ``torch.sparse.mm`` on a
 COO tensor (torch's generic sparse autograd), the Nθ rotations as an einsum with the Nθ
 explicitly rolled filters, and ``nn.Linear`` on the concatenation.
@@ -62,7 +62,7 @@ BLOCK_WIDTHS = {"gv": 150, "hks": 101, "wks": 100, "shot": 544}
 
 def load_inputs(args, blocks):
     """(descriptors (V, D) float32, patch csr (V·Nρ·Nθ, V), n_rho, n_theta, labels, source)."""
-    from shapecorr.network import select_descriptors
+    from shapecorr.nn.network import select_descriptors
 
     if args.cache:
         from shapecorr.cache import read_sample
@@ -76,7 +76,7 @@ def load_inputs(args, blocks):
         import shapecorr_rs as sc
 
         if args.synthetic:
-            from shapecorr import datasets
+            from shapecorr.data import datasets
 
             sample = datasets.synthetic(n_shapes=1, n_test=0, n_vertices=args.synthetic).samples[0]
             mesh, path = sc.Mesh(*sample.arrays()), f"synthetic figure ({args.synthetic} vertices)"
@@ -115,7 +115,7 @@ def naive_gc(x, m_coo, weight, bias, n_rho, n_theta):
 
 
 def naive_forward(model, x, m_coo):
-    """``model``'s function (a :class:`shapecorr.network.CorrespondenceNet`) evaluated with
+    """``model``'s function (a :class:`shapecorr.nn.network.CorrespondenceNet`) evaluated with
     :func:`naive_gc` and ``nn.Linear`` on ``torch.cat``; shares the model's parameters."""
     c = model.config
     h = x if model.input_linear is None else torch.relu(model.input_linear(x))
@@ -170,9 +170,9 @@ def peak_memory_mb(device) -> float:
 
 def run_side(args) -> dict:
     """Time one side (``args.only``) in this process; returns its results."""
-    from shapecorr.layers import GeodesicConv, TorchPatchOperator, sparse_matmul
-    from shapecorr.network import build_model, load_config
-    from shapecorr.train import autocast
+    from shapecorr.nn.layers import GeodesicConv, TorchPatchOperator, sparse_matmul
+    from shapecorr.nn.network import build_model, load_config
+    from shapecorr.training.loop import autocast
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -369,7 +369,7 @@ def main() -> None:
         f"{'user s':>8}  repeats"
     )
     sides = [
-        (f"ours (shapecorr.network), THP {env_thp}", ours),
+        (f"ours (shapecorr.nn.network), THP {env_thp}", ours),
         (f"naive torch reference, THP {env_thp}", ref),
     ]
     if half:

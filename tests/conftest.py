@@ -43,7 +43,7 @@ def precomputed_cache(tmp_path_factory, dataset, **settings) -> Path:
     """A small dataset precomputed into a fresh folder (60 eigenpairs, radius 3 %, and any
     other ``PrecomputeConfig`` settings given)."""
     from shapecorr import cache
-    from shapecorr.precompute import precompute_dataset
+    from shapecorr.cache.precompute import precompute_dataset
 
     out = tmp_path_factory.mktemp("cache")
     config = cache.PrecomputeConfig(**{"n_eigen": 60, "radius": 0.03, **settings})

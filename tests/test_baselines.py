@@ -13,17 +13,21 @@ from conftest import precomputed_cache
 pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
-from shapecorr import (  # noqa: E402
-    baselines,
-    cache,
-    datasets,
-    evaluate,
-    experiments,
-    fmaps,
-    forest,
-    metrics,
-    report,
+from shapecorr import cache  # noqa
+from shapecorr.baselines import forest  # noqa
+from shapecorr.baselines import runner as baselines  # noqa
+from shapecorr.data import datasets  # noqa
+from shapecorr.evaluation import (  # noqa
+    metrics,  # noqa
+    refine,
+    scoring,
 )
+from shapecorr.features import fmaps  # noqa
+from shapecorr.lab import (
+    experiments,  # noqa
+    report,  # noqa
+)
+from shapecorr.runtime import atomic
 
 N_VERTICES = 1000
 FMAP = fmaps.FmapConfig(k=20, zoomout_to=50, n_eigen=50)
@@ -105,8 +109,8 @@ def test_zoomout_refines_noisy_predictions(cache_dir, dataset):
             hit = rng.random(len(p)) < 0.3  # 30 % of the vertices sent anywhere
             p[hit] = rng.integers(0, N_VERTICES, hit.sum())
             noisy[meta["name"]] = (p, labels)
-    refined = baselines.zoomout_predictions(noisy, cache_dir, dataset, k_start=10, k_final=50)
-    geo = metrics.ReferenceGeodesics.from_mesh(evaluate.reference_mesh(cache_dir))
+    refined = refine.zoomout_predictions(noisy, cache_dir, dataset, k_start=10, k_final=50)
+    geo = metrics.ReferenceGeodesics.from_mesh(scoring.reference_mesh(cache_dir))
     before = metrics.evaluate(noisy, geo).pooled_mean_error
     after = metrics.evaluate(refined, geo).pooled_mean_error
     assert after < 0.5 * before, (before, after)
@@ -250,7 +254,7 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
     train_cache = tmp_path / "cache" / "faust_r3"
     train_cache.mkdir(parents=True)
     meta = {"config": {"descriptors": ["gv", "hks"]}}  # from before spectral_scale
-    cache.write_atomic_arrays(train_cache / "a-0.npz", {"meta": np.array(json.dumps(meta))})
+    atomic.write_atomic_arrays(train_cache / "a-0.npz", {"meta": np.array(json.dumps(meta))})
     pre_test = experiments.commands(remeshed)[0]
     assert pre_test[-4:] == ["--gv-range-from", "cache/faust_r3", "--spectral-scale", "diameter"]
     default = experiments.commands(experiments.select("t4.1-full")[0])
@@ -267,7 +271,7 @@ def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epo
     def record(exp_id, accuracies):
         (tmp_path / exp_id).mkdir()
         log = [{"epoch": e, "test_accuracy": a} for e, a in enumerate(accuracies, 1)]
-        cache.write_atomic_csv(tmp_path / exp_id / "metrics.csv", log)
+        atomic.write_atomic_csv(tmp_path / exp_id / "metrics.csv", log)
 
     record("t4.1-full", [0.30, 0.40, 0.45])
     record("t4.1-full-toolbox-r2", [0.50, 0.60, 0.65])

@@ -10,7 +10,9 @@ import pytest
 
 import shapecorr_rs as sc
 from conftest import bumpy_ellipsoid, flat_grid, precomputed_cache, sphere
-from shapecorr import blended, datasets, experiments
+from shapecorr.baselines import blended
+from shapecorr.data import datasets
+from shapecorr.lab import experiments
 
 SMALL = blended.BlendedConfig(n_samples=64, max_candidates=5000, n_dense=100)
 
@@ -115,7 +117,7 @@ def test_blended_map_survives_a_near_isometric_deformation(figure):
 
 def test_blended_baseline_writes_an_evaluation(tmp_path_factory, tmp_path):
     pytest.importorskip("torch")
-    from shapecorr import baselines
+    from shapecorr.baselines import runner as baselines
 
     dataset = datasets.synthetic(n_shapes=3, n_test=1, n_vertices=1000, seed=5)
     cache_dir = precomputed_cache(tmp_path_factory, dataset)

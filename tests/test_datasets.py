@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from conftest import bumpy_ellipsoid, data_root, sphere
-from shapecorr import datasets
+from shapecorr.data import datasets
 
 ROOT = data_root()
 needs = pytest.mark.skipif(not (ROOT / "MPI-FAUST").is_dir(), reason=f"no benchmark data in {ROOT}")

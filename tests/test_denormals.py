@@ -1,4 +1,4 @@
-"""Subnormal floats flushed to zero in every torch CPU thread (:mod:`shapecorr.denormals`).
+"""Subnormal floats flushed to zero in every torch CPU thread (:mod:`shapecorr.runtime.denormals`).
 
 The mode is per thread and fixed when a thread starts, so each case runs in a fresh process
 with two torch threads."""
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.skipif(
     reason="FTZ/DAZ as tested here are x86's; other CPUs may flush differently or not at all",
 )
 
-START = "import torch\ntorch.set_num_threads(2)\nfrom shapecorr import denormals\n"
+START = "import torch\ntorch.set_num_threads(2)\nfrom shapecorr.runtime import denormals\n"
 
 
 def _run(code: str) -> list[str]:
@@ -41,7 +41,7 @@ def test_set_first_it_reaches_every_thread():
 
 def test_set_after_a_matrix_product_it_misses_the_blas_threads():
     """The threads behind matrix products keep the mode they started with: the probe sees
-    them, and :func:`shapecorr.train.train` logs :data:`NOT_EVERYWHERE` in that case."""
+    them, and :func:`shapecorr.training.loop.train` logs :data:`NOT_EVERYWHERE` in that case."""
     code = "a = torch.randn(512, 512)\na @ a\nprint(denormals.flush_denormals())\n"
     code += "b = torch.full((512, 64), 1e-20)\nc = b @ b.T\n"
     code += "print(int(c.count_nonzero()) > 0, int(c.count_nonzero()) < c.numel())\n"

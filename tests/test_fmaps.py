@@ -7,7 +7,9 @@ import pytest
 
 import shapecorr_rs as sc
 from conftest import bumpy_ellipsoid
-from shapecorr import datasets, fmaps, metrics
+from shapecorr.data import datasets
+from shapecorr.evaluation import metrics
+from shapecorr.features import fmaps
 
 K = 60
 

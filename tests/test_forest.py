@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("sklearn")
 
-from shapecorr import forest  # noqa: E402
+from shapecorr.baselines import forest  # noqa: E402
 
 
 def _data(n_classes=200, n_shapes=6, noise=0.05, seed=0):

@@ -1,5 +1,5 @@
 """The CLI's default of huge pages for torch's CPU tensors
-(:func:`shapecorr.cli.prefer_huge_pages`)."""
+(:func:`shapecorr.runtime.memory.prefer_huge_pages`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from shapecorr.cli import prefer_huge_pages
+from shapecorr.runtime.memory import prefer_huge_pages
 
 pytest.importorskip("torch")
 

@@ -14,8 +14,8 @@ import pytest
 
 import shapecorr_rs as sc
 from conftest import flat_grid
-from shapecorr import metrics
-from shapecorr.metrics import Evaluation, ReferenceGeodesics
+from shapecorr.evaluation import metrics
+from shapecorr.evaluation.metrics import Evaluation, ReferenceGeodesics
 
 N = 9  # grid side: 81 vertices, area (N - 1)² = 64, diameter (N - 1)·√2
 

@@ -13,7 +13,7 @@ import torch
 
 import shapecorr_rs as sc
 from conftest import REPO, sphere
-from shapecorr.layers import (
+from shapecorr.nn.layers import (
     CombinedGC,
     GeodesicConv,
     SpectralPatchOperator,
@@ -24,7 +24,7 @@ from shapecorr.layers import (
     sparse_matmul,
     spectral_matmul,
 )
-from shapecorr.network import (
+from shapecorr.nn.network import (
     ConcatLinear,
     NetworkConfig,
     TrainConfig,

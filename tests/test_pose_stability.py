@@ -14,7 +14,8 @@ import pytest
 
 import shapecorr_rs as sc
 from conftest import data_root, one_blas_thread
-from shapecorr import cache, spectral
+from shapecorr import cache
+from shapecorr.features import spectral
 
 FAUST = data_root() / "MPI-FAUST" / "training" / "registrations"
 POSES = ("tr_reg_000", "tr_reg_001")

@@ -10,6 +10,7 @@ import trimesh
 
 from conftest import bumpy_ellipsoid
 from shapecorr import cache, cli
+from shapecorr.runtime import parallel
 
 
 @pytest.fixture()
@@ -156,11 +157,11 @@ def test_a_config_recorded_before_spectral_scale_reads_back_as_diameter():
 def test_workers_get_one_blas_thread_and_the_caller_keeps_its_environment(monkeypatch):
     # `shapecorr experiment` precomputes and then trains in one process: the workers'
     # setting must not stay behind and pin torch to one thread there.
-    names = cli.BLAS_THREAD_VARIABLES
+    names = parallel.BLAS_THREAD_VARIABLES
     for name in names:
         monkeypatch.delenv(name, raising=False)
     monkeypatch.setenv("MKL_NUM_THREADS", "2")  # the user's choice, kept for the workers too
-    seen = cli._parallel(2, os.getenv, list(names), "environment")
+    seen = parallel.map_in_processes(2, os.getenv, list(names), "environment")
     assert dict(zip(names, seen, strict=True)) == {
         "OPENBLAS_NUM_THREADS": "1",
         "OMP_NUM_THREADS": "1",

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 import shapecorr_rs as sc
 from conftest import data_root, one_blas_thread
-from shapecorr import spectral
+from shapecorr.features import spectral
 
 FAUST = data_root() / "MPI-FAUST" / "training" / "registrations"
 FAUST_5K = data_root() / "FAUST_5k" / "vtx_5k"

@@ -11,7 +11,7 @@ import trimesh
 
 import shapecorr_rs as sc
 from conftest import bumpy_ellipsoid
-from shapecorr import render
+from shapecorr.evaluation import render
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from conftest import sphere
-from shapecorr import datasets, synthetic
+from shapecorr.data import datasets, synthetic
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 import shapecorr_rs as sc
 from conftest import bumpy_ellipsoid, sphere
-from shapecorr import spectral
+from shapecorr.features import spectral
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 import shapecorr_rs as sc
-from shapecorr import synthetic
-from shapecorr.synthetic import (
+from shapecorr.data import synthetic
+from shapecorr.data.synthetic import (
     SyntheticShape,
     edge_length_distortion,
     synthetic_dataset,

@@ -16,9 +16,14 @@ from conftest import precomputed_cache
 
 torch = pytest.importorskip("torch")
 
-from shapecorr import cache, datasets, evaluate, network, train  # noqa: E402
-from shapecorr.denormals import NOT_EVERYWHERE, this_thread_flushes  # noqa: E402
-from shapecorr.interrupt import StopAtCheckpoint  # noqa: E402
+from shapecorr import cache  # noqa: E402
+from shapecorr.data import datasets  # noqa: E402
+from shapecorr.evaluation import predict as evaluate  # noqa: E402
+from shapecorr.nn import network  # noqa: E402
+from shapecorr.runtime import atomic  # noqa: E402
+from shapecorr.runtime.denormals import NOT_EVERYWHERE, this_thread_flushes  # noqa: E402
+from shapecorr.runtime.interrupt import StopAtCheckpoint  # noqa: E402
+from shapecorr.training import loop as train  # noqa: E402
 
 N_VERTICES = 1000
 NET = network.NetworkConfig(descriptors=("gv", "hks", "shot"), gc_widths=(16, 16, 16), dropout=0.1)
@@ -124,7 +129,7 @@ def test_every_epoch_reaches_tensorboard_without_the_text_columns(cache_dir, tmp
 def test_metrics_log_of_a_run_from_before_the_precision_column_still_writes(tmp_path):
     old = {"epoch": 1, "train_loss": 1.0, "seconds": 2.0}
     new = {**old, "epoch": 2, "precision": "bf16"}
-    cache.write_atomic_csv(tmp_path / "m.csv", [old, new])
+    atomic.write_atomic_csv(tmp_path / "m.csv", [old, new])
     assert (tmp_path / "m.csv").read_text().splitlines() == [
         "epoch,train_loss,seconds,precision",
         "1,1.0,2.0,",
@@ -244,7 +249,7 @@ def test_operators_read_from_disk_train_to_the_same_weights(cache_dir, tmp_path,
     reads = []
     read_patch = cache.read_patch
     monkeypatch.setattr(cache, "read_patch", lambda path: reads.append(path) or read_patch(path))
-    n_shapes = len(train.cache_files(cache_dir))
+    n_shapes = len(cache.CacheDir(cache_dir).files())
     for budget, expected_reads in ((0.0, TRAIN.epochs * n_shapes), (1e12, n_shapes)):
         reads.clear()
         run = tmp_path / f"disk-{budget:g}"
@@ -322,10 +327,9 @@ def test_resume_refuses_a_cache_precomputed_otherwise(
             (mixed / f.name).write_bytes(f.read_bytes())
     with pytest.raises(ValueError, match="precomputed differently"):
         train.train(mixed, tmp_path / "run2", NET, TRAIN, progress=False)
-    from shapecorr import baselines
 
     with pytest.raises(ValueError, match="precomputed differently"):
-        baselines._cached(mixed, None)
+        cache.CacheDir(mixed).descriptors(None)
 
 
 def test_a_schedule_for_untrained_epochs_may_be_added_on_resume_and_equals_one_from_scratch(

@@ -19,28 +19,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
-import functools
-import multiprocessing
 import os
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from shapecorr import cache, datasets
-from shapecorr.interrupt import StopAtCheckpoint
-from shapecorr.precompute import (
-    Report,
-    fit_gv_range,
-    keep_training_spectra,
-    precompute_dataset,
-    read_gv_range,
-    write_reference,
-)
+from shapecorr import cache
+from shapecorr.data import datasets
+from shapecorr.runtime.interrupt import StopAtCheckpoint
+from shapecorr.runtime.memory import prefer_huge_pages
 
 
 def load_dataset(name: str) -> datasets.Dataset:
@@ -63,141 +52,38 @@ def _shard(text: str) -> tuple[int, int]:
     return k, n
 
 
-BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _one_blas_thread_for_children():
-    """Set the BLAS thread variables to 1 where the user has not set them, for the worker
-    processes spawned inside the block (they copy the environment and read it when they
-    import numpy), and put the environment back afterwards: left set, it would also pin
-    torch to one thread when this process trains next (``shapecorr experiment`` runs
-    precompute and train in one process)."""
-    saved = {name: os.environ.get(name) for name in BLAS_THREAD_VARIABLES}
-    for name in BLAS_THREAD_VARIABLES:
-        os.environ.setdefault(name, "1")
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
-
-
 #: The commands that compute with torch: they flush subnormal floats to zero in every torch
-#: thread while they run (:mod:`shapecorr.denormals`; 3.66x a late GCNN3 step on TOSCA).
+#: thread while they run (:mod:`shapecorr.runtime.denormals`).
 TORCH_COMMANDS = ("train", "evaluate", "match", "experiment")
 
 
-def prefer_huge_pages(environ=os.environ) -> None:
-    """Back torch's large CPU tensors with transparent huge pages (``THP_MEM_ALLOC_ENABLE=1``,
-    torch's own switch) unless the environment already sets the variable (``=0`` turns it off).
-
-    Without it every fresh 4 KiB page of a tensor of 2 MiB or more costs a page fault. On the
-    2 vCPUs of this project's machines one step of the complete model on FAUST ran 1.28x
-    faster with it (767,642 page faults a step down to 18,922), one of GCNN3 on TOSCA 1.52x,
-    at the same peak memory (``benches/train_step.py --thp``); whole training epochs did not
-    show the gain clearly, their spread being wider (``docs/training.md``). Torch reads the
-    variable when it first allocates a large tensor, so this runs before any command does."""
-    environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")
-
-
-def _parallel(jobs: int, fn, tasks: list, desc: str) -> list:
-    """``fn`` over ``tasks`` in ``jobs`` worker processes, one task per shape, with one
-    progress bar. The workers are spawned (a fork of a process whose Rust thread pool is
-    running deadlocks) with one BLAS thread each unless the user chose otherwise: several
-    processes with spinning multi-threaded BLAS on the same cores run the eigensolver 5×
-    slower."""
-    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        with _one_blas_thread_for_children():
-            # a spawning pool starts its workers as tasks are submitted, so all start here
-            futures = [pool.submit(fn, t) for t in tasks]
-        for _ in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="shape"):
-            pass
-        return [f.result() for f in futures]
-
-
-@functools.lru_cache(maxsize=4)
-def _worker_dataset(name: str) -> datasets.Dataset:
-    """The dataset, loaded once per worker process (the synthetic one is generated)."""
-    return load_dataset(name)
-
-
-def _keep_spectrum(args: tuple) -> None:
-    name, out, config, index, n_train = args
-    keep_training_spectra(_worker_dataset(name), out, config, (index, n_train))
-
-
-def _precompute_one(args: tuple) -> Report:
-    name, out, config, index, n_samples, threads, gv_range = args
-    dataset = _worker_dataset(name)
-    return precompute_dataset(
-        dataset, out, config, (index, n_samples), threads, progress=False, gv_range=gv_range
-    )
-
-
 def precompute_command(ns: argparse.Namespace) -> int:
-    descriptors = tuple(d for d in ns.descriptors.split(",") if d)
-    dataset = load_dataset(ns.dataset)
+    from shapecorr.cache.driver import precompute
+
+    load_dataset(ns.dataset)  # an unknown name or an empty folder: one line, no traceback
     out = Path(ns.out or Path("cache") / Path(ns.dataset).name)
-    start = time.perf_counter()
     try:
         config = cache.PrecomputeConfig(
-            descriptors=descriptors,
+            descriptors=tuple(d for d in ns.descriptors.split(",") if d),
             n_eigen=ns.eigen,
             gv_basis=ns.gv_basis,
             radius=ns.radius,
             interpolation=ns.interpolation,
             spectral_scale=ns.spectral_scale,
         )
-        gv_range = read_gv_range(ns.gv_range_from, config) if ns.gv_range_from else None
-        out.mkdir(parents=True, exist_ok=True)
-        write_reference(dataset, out)  # a folder of another dataset's cache stops here
-    except ValueError as e:
+        report = precompute(
+            ns.dataset,
+            out,
+            config,
+            jobs=ns.jobs,
+            shard=ns.shard,
+            threads=ns.threads,
+            gv_range_from=ns.gv_range_from,
+        )
+    except (ValueError, FileNotFoundError) as e:
         raise SystemExit(str(e)) from None
-    k, n = ns.shard
-    if ns.jobs > 1 and ns.threads is None:  # share the cores between the workers
-        ns.threads = max(1, (os.cpu_count() or 1) // ns.jobs)
-    if "gv" in config.descriptors and gv_range is None:  # once, before the workers
-        if ns.jobs > 1:
-            n_train = len(dataset.split("train"))
-            tasks = [(ns.dataset, out, config, j, n_train) for j in range(n_train)]
-            _parallel(ns.jobs, _keep_spectrum, tasks, "spectra (gv range)")
-        fit_gv_range(dataset, out, config)
-    if ns.jobs <= 1:
-        reports = [precompute_dataset(dataset, out, config, (k, n), ns.threads, gv_range=gv_range)]
-    else:
-        n_samples = len(dataset.samples)
-        tasks = [
-            (ns.dataset, out, config, i, n_samples, ns.threads, gv_range)
-            for i in range(k, n_samples, n)
-        ]
-        reports = _parallel(ns.jobs, _precompute_one, tasks, "precompute")
-    total = Report()
-    for r in reports:
-        total.written += r.written
-        total.skipped += r.skipped
-        total.failed.update(r.failed)
-    total.seconds = time.perf_counter() - start
-    print(total.summary())
-    return 0 if total.ok else 1
-
-
-CONFIGS = Path(__file__).resolve().parent / "configs"  # in the wheel; ./configs links here
-
-
-def _config_path(name: str) -> Path:
-    """A config file by path, or by name in the source checkout's ``configs/``."""
-    p = Path(name)
-    if p.is_file():
-        return p
-    named = CONFIGS / f"{name}.toml"
-    if named.is_file():
-        return named
-    known = sorted(c.stem for c in CONFIGS.glob("*.toml"))
-    raise SystemExit(f"config {name!r} is neither a file nor one of {known}")
+    print(report.summary())
+    return 0 if report.ok else 1
 
 
 def _log(message: str) -> None:
@@ -206,31 +92,31 @@ def _log(message: str) -> None:
 
 
 def train_command(ns: argparse.Namespace) -> int:
-    from shapecorr import network, train
+    from shapecorr.nn.config import config_path
+    from shapecorr.training import loop
 
-    path = _config_path(ns.config)
-    net, training = network.load_config(path)
-    given = (("epochs", ns.epochs), ("seed", ns.seed), ("lr", ns.lr))
-    overrides = {k: v for k, v in given if v is not None}
-    if overrides:
-        training = dataclasses.replace(training, **overrides)
+    try:
+        path = config_path(ns.config)
+    except FileNotFoundError as e:
+        raise SystemExit(str(e)) from None
     cache_dir = Path(ns.cache)
     if ns.cache == DEFAULT_CACHE and int(os.environ.get("RANK", "0")) == 0:
         # The built-in default: (finish) precomputing it; files already written are skipped.
         code = main(["precompute", "synthetic", "--out", str(cache_dir), "--jobs", "2"])
         if code:
             return code
-    elif not any(cache_dir.glob("*.npz")):
+    elif not cache.CacheDir(cache_dir).has_samples():
         raise SystemExit(f"no cached samples in {cache_dir}: run `shapecorr precompute` first")
     run = Path(ns.out or Path("runs") / path.stem)
     with StopAtCheckpoint(_log) as stop:
         try:
-            train.train(
+            loop.train_config(
                 cache_dir,
+                path,
                 run,
-                net,
-                training,
-                config_text=path.read_text(),
+                epochs=ns.epochs,
+                seed=ns.seed,
+                lr=ns.lr,
                 device=ns.device,
                 resume=ns.resume,
                 progress=not ns.quiet,
@@ -240,7 +126,7 @@ def train_command(ns: argparse.Namespace) -> int:
                 operators_on_disk=ns.operators_on_disk,
                 should_stop=stop,
             )
-        except train.TrainingStopped as e:
+        except loop.TrainingStopped as e:
             print(
                 f"stopped after epoch {e.epochs} of {e.configured}; checkpoint {run / 'last.pt'}; "
                 "the same command with --resume continues",
@@ -252,11 +138,11 @@ def train_command(ns: argparse.Namespace) -> int:
 
 
 def evaluate_command(ns: argparse.Namespace) -> int:
-    from shapecorr import evaluate
+    from shapecorr.evaluation import predict
 
     out = Path(ns.out or Path(ns.model).parent / f"eval-{Path(ns.cache).name}")
     split = None if ns.split == "all" else ns.split
-    results = evaluate.evaluate_model(
+    results = predict.evaluate_model(
         ns.model,
         ns.cache,
         out,
@@ -282,7 +168,9 @@ def _print_results(results: dict, out: Path) -> None:
 
 
 def baseline_command(ns: argparse.Namespace) -> int:
-    from shapecorr import baselines, blended, fmaps, forest
+    from shapecorr.baselines import blended, forest
+    from shapecorr.baselines import runner as baselines
+    from shapecorr.features import fmaps
 
     out = Path(ns.out or Path("runs") / f"{ns.method}-{Path(ns.cache).name}")
     split = None if ns.split == "all" else ns.split
@@ -309,7 +197,8 @@ def baseline_command(ns: argparse.Namespace) -> int:
 
 
 def experiment_command(ns: argparse.Namespace) -> int:
-    from shapecorr import experiments
+    from shapecorr.lab import experiments
+    from shapecorr.training.loop import TrainingStopped
 
     try:
         chosen = experiments.select(ns.id)
@@ -320,16 +209,26 @@ def experiment_command(ns: argparse.Namespace) -> int:
             cmds = experiments.commands(exp, ns.epochs)
             print(f"{exp.id}:", "; ".join("shapecorr " + " ".join(c) for c in cmds) or "-")
             continue
-        try:
-            dest = experiments.run(exp, ns.results, ns.epochs, execute=not ns.record_only)
-        except (FileNotFoundError, ValueError, RuntimeError) as e:
-            raise SystemExit(f"shapecorr experiment {exp.id}: {e}") from None
+        with StopAtCheckpoint(_log) as stop:
+            try:
+                dest = experiments.run(
+                    exp, ns.results, ns.epochs, execute=not ns.record_only, should_stop=stop
+                )
+            except TrainingStopped as e:
+                print(
+                    f"{exp.id}: training stopped after epoch {e.epochs} of {e.configured} on a "
+                    "signal; the same `shapecorr experiment` command resumes it",
+                    file=sys.stderr,
+                )
+                return stop.exit_code
+            except (FileNotFoundError, ValueError, RuntimeError) as e:
+                raise SystemExit(f"shapecorr experiment {exp.id}: {e}") from None
         print(f"{exp.id}: recorded in {dest}")
     return 0
 
 
 def report_command(ns: argparse.Namespace) -> int:
-    from shapecorr import report
+    from shapecorr.lab import report
 
     report.write(ns.results, ns.out)
     out = ns.out or Path(ns.results).parent / "results.md"
@@ -338,9 +237,9 @@ def report_command(ns: argparse.Namespace) -> int:
 
 
 def match_command(ns: argparse.Namespace) -> int:
-    from shapecorr import evaluate
+    from shapecorr.evaluation import predict
 
-    evaluate.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device, up=ns.up)
+    predict.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device, up=ns.up)
     return 0
 
 
@@ -503,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     subnormals = contextlib.nullcontext()
     if ns.command in TORCH_COMMANDS:  # before torch starts its threads, which keep their mode
-        from shapecorr.denormals import flushing
+        from shapecorr.runtime.denormals import flushing
 
         subnormals = flushing()
     with subnormals:

@@ -1,4 +1,4 @@
-"""``shapecorr report``: the recorded experiments (:mod:`shapecorr.experiments`) set beside
+"""``shapecorr report``: the recorded experiments (:mod:`shapecorr.lab.experiments`) set beside
 the thesis's numbers in ``docs/results.md``.
 
 It reads the record folders ``docs/results/ID/`` only, never a run or a cache, so every
@@ -14,7 +14,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from shapecorr import cache, experiments, metrics
+from shapecorr.evaluation import metrics
+from shapecorr.lab import experiments
+from shapecorr.runtime import atomic
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,7 @@ def _complete_model_at_same_epochs(
     exp: experiments.Experiment, r: Result | None, results: Path
 ) -> str:
     """For an ablation trained for fewer epochs than the complete model on the same
-    operator (:func:`shapecorr.experiments.complete_model`): that model's test accuracy
+    operator (:func:`shapecorr.lab.experiments.complete_model`): that model's test accuracy
     after the same number of epochs (from its recorded per-epoch log), the fair comparison
     for a shortened run; '' where it does not apply."""
     if r is None or exp.table not in ABLATION_TABLES or exp.same_as or "epochs_run" not in r.run:
@@ -196,7 +198,7 @@ def write(results: str | os.PathLike = "docs/results", out: str | os.PathLike | 
         "",
     ]
     text = "\n".join(lines)
-    cache.write_atomic_bytes(out, text.encode())
+    atomic.write_atomic_bytes(out, text.encode())
     return text
 
 

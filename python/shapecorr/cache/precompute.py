@@ -24,8 +24,10 @@ import numpy as np
 from tqdm import tqdm
 
 import shapecorr_rs as sc
-from shapecorr import cache, spectral
-from shapecorr.datasets import Dataset, Sample
+from shapecorr.cache import format as cache
+from shapecorr.data.datasets import Dataset, Sample
+from shapecorr.features import spectral
+from shapecorr.runtime import atomic
 
 
 @dataclass
@@ -50,7 +52,9 @@ class Report:
         return "\n".join(lines)
 
 
-def _mesh(sample: Sample) -> tuple[sc.Mesh, np.ndarray, np.ndarray]:
+def sample_mesh(sample: Sample) -> tuple[sc.Mesh, np.ndarray, np.ndarray]:
+    """(validated mesh, vertices (V, 3), faces (F, 3)) of a dataset sample; a MeshError
+    names the file."""
     v, f = sample.arrays()
     try:
         return sc.Mesh(v, f), v, f
@@ -75,14 +79,14 @@ def sample_spectrum(
 ) -> spectral.Spectrum:
     """The sample's eigenvalues and squared eigenvectors: read from ``out/spectra`` when an
     earlier pass kept them, else solved (and kept if ``keep``)."""
-    mesh, v, f = _mesh(sample)
+    mesh, v, f = sample_mesh(sample)
     path = _spectrum_path(sample, out, v, f, config)
     kept = _kept_spectrum(path)
     if kept is not None:
         return kept
     s = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
     if keep:
-        cache.write_atomic_arrays(path, {"evals": s.evals, "phi2": s.phi2.astype(np.float32)})
+        atomic.write_atomic_arrays(path, {"evals": s.evals, "phi2": s.phi2.astype(np.float32)})
     return s
 
 
@@ -122,7 +126,7 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
     evals = []
     for s in tqdm(train, desc="gv range", unit="shape", file=sys.stderr, leave=False):
         try:
-            length = cache.spectral_length(_mesh(s)[0], config.spectral_scale)
+            length = cache.spectral_length(sample_mesh(s)[0], config.spectral_scale)
             evals.append(sample_spectrum(s, out, config, keep=True).rescaled(length))
         except (sc.MeshError, spectral.SpectrumError, OSError, ValueError) as e:
             # the shape is reported again, and fails the run, in the per-shape pass
@@ -131,7 +135,7 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
         raise ValueError(f"no training shape of {dataset.name} could be read to fit the range")
     # Six significant digits: the same range (and so the same cache keys) from any process.
     lam = float(f"{spectral.fit_geometry_vector_range(evals):.6g}")
-    cache.write_atomic_bytes(record, json.dumps({"ident": ident, "lambda_max": lam}).encode())
+    atomic.write_atomic_bytes(record, json.dumps({"ident": ident, "lambda_max": lam}).encode())
     return lam
 
 
@@ -154,7 +158,7 @@ def write_reference(dataset: Dataset, out: Path) -> None:
             f"reference {dataset.reference} has {len(v)} vertices but labels index "
             f"{dataset.n_classes}"
         )
-    cache.write_atomic_arrays(path, {"vertices": np.asarray(v), "faces": np.asarray(f)})
+    atomic.write_atomic_arrays(path, {"vertices": np.asarray(v), "faces": np.asarray(f)})
 
 
 def read_gv_range(cache_dir: str | Path, config: cache.PrecomputeConfig | None = None) -> float:
@@ -205,7 +209,7 @@ def precompute_dataset(
     bar = tqdm(mine, desc="precompute", unit="shape", disable=not progress, file=sys.stderr)
     for i, sample in enumerate(bar):
         try:
-            mesh, v, f = _mesh(sample)
+            mesh, v, f = sample_mesh(sample)
             labels = sample.labels()
             context = {
                 "split": sample.split,

@@ -1,13 +1,9 @@
 """``shapecorr evaluate`` and ``shapecorr match``: a trained model applied to cached shapes
-or to a user's pair of meshes, scored by the Princeton protocol.
+or to a user's pair of meshes.
 
 Evaluation predicts, for every vertex of each shape of a split, the arg-max reference
-vertex, and scores it against the cached labels with geodesic distances on the reference
-shape (``CACHE/reference/mesh.npz``, all pairs by fast marching, cached under
-``CACHE/geodesics``): accuracy at zero error, mean error and the curve of the fraction of
-correspondences within r for r in [0, 0.25], normalised both by √area and by the geodesic
-diameter of the reference. Results: ``evaluation.json``, ``curve_<normaliser>.csv`` and
-``curve_<normaliser>.png`` in the output folder.
+vertex, and scores it by the Princeton protocol (:mod:`shapecorr.evaluation.scoring`),
+optionally after refining each map by ZoomOut (:mod:`shapecorr.evaluation.refine`).
 
 Matching A to B: both meshes are precomputed with the settings the model was trained on
 (same descriptors, radius and geometry-vector range), both are mapped to the reference by
@@ -17,9 +13,6 @@ vertex a of A then goes where its predicted reference vertex goes.
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 import os
 import sys
 from dataclasses import dataclass
@@ -29,16 +22,14 @@ import numpy as np
 import torch
 
 import shapecorr_rs as sc
-from shapecorr import cache, metrics, provenance, render
-from shapecorr.layers import TorchPatchOperator
-from shapecorr.train import TrainedModel, cache_files
-
-NORMALISERS = ("sqrt_area", "diameter")
-
-
-def reference_mesh(cache_dir: str | os.PathLike) -> sc.Mesh:
-    """The reference shape a cache's labels index, from ``CACHE/reference/mesh.npz``."""
-    return sc.Mesh(*cache.read_reference(cache_dir))
+from shapecorr import cache
+from shapecorr.cache.reader import CacheDir
+from shapecorr.evaluation import metrics, render
+from shapecorr.evaluation.refine import zoomout_predictions
+from shapecorr.evaluation.scoring import write_evaluation
+from shapecorr.nn.layers import TorchPatchOperator
+from shapecorr.runtime import atomic
+from shapecorr.training.loop import TrainedModel
 
 
 def predict_cache(
@@ -47,7 +38,7 @@ def predict_cache(
     """name → (predicted reference vertex (V,) int64, labels (V,) int64) for the cached
     shapes of ``split`` (all shapes if None)."""
     out = {}
-    for path in cache_files(cache_dir):
+    for path in CacheDir(cache_dir).files():
         if split is not None and cache.read_meta(path).get("split") != split:
             continue  # without reading the other splits' patch operators
         s = cache.read_sample(path)
@@ -75,56 +66,6 @@ def predict_cache(
     return out
 
 
-def _curve_csv(ev: metrics.Evaluation) -> bytes:
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(["threshold", "pooled", *ev.names])
-    for i, t in enumerate(ev.thresholds):
-        per_shape = (f"{c:.6g}" for c in ev.curves[:, i])
-        w.writerow([f"{t:.6g}", f"{ev.pooled_curve[i]:.6g}", *per_shape])
-    return buf.getvalue().encode()
-
-
-def write_evaluation(
-    predictions: dict[str, tuple[np.ndarray, np.ndarray]],
-    cache_dir: str | os.PathLike,
-    out_dir: str | os.PathLike,
-    label: str,
-    summary: dict,
-    *,
-    threads: int | None = None,
-    command: str | None = None,
-) -> dict[str, metrics.Evaluation]:
-    """Score ``predictions`` (name → (predicted reference vertex, labels)) against the
-    reference geodesics of ``cache_dir``; write ``evaluation.json`` (``summary``, the
-    ``command`` that asked for it, machine, commit, the cache's ``spectral_scale``, and one
-    entry per normaliser) and the curves to ``out_dir``; return normaliser → evaluation."""
-    ref = reference_mesh(cache_dir)
-    geodesics = metrics.ReferenceGeodesics.from_mesh(
-        ref, Path(cache_dir) / "geodesics", threads=threads
-    )
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    precomputed = cache.read_meta(cache_files(cache_dir)[0])["config"]
-    summary = {
-        "method": label,
-        "cache": str(cache_dir),
-        "spectral_scale": cache.config_from_meta(precomputed).spectral_scale,
-        **summary,
-        **provenance.stamp(command),
-    }
-    for normaliser in NORMALISERS:
-        ev = metrics.evaluate(predictions, geodesics, normaliser)
-        results[normaliser] = ev
-        summary[normaliser] = ev.to_dict()
-        cache.write_atomic_bytes(out / f"curve_{normaliser}.csv", _curve_csv(ev))
-        split = summary.get("split")
-        metrics.plot_curves({label: ev}, out / f"curve_{normaliser}.png", title=f"{label}, {split}")
-    cache.write_atomic_bytes(out / "evaluation.json", json.dumps(summary, indent=1).encode())
-    return results
-
-
 def evaluate_model(
     model_path: str | os.PathLike,
     cache_dir: str | os.PathLike,
@@ -147,9 +88,7 @@ def evaluate_model(
     model = TrainedModel.load(model_path, device)
     predictions = predict_cache(model, cache_dir, split)
     if refine:
-        from shapecorr import baselines
-
-        predictions = baselines.zoomout_predictions(predictions, cache_dir, dataset)
+        predictions = zoomout_predictions(predictions, cache_dir, dataset)
     name = label or Path(model_path).parent.name
     summary = {
         "model": str(model_path),
@@ -228,7 +167,7 @@ def match_files(
     out.mkdir(parents=True, exist_ok=True)
     name_a, name_b = Path(path_a).stem, Path(path_b).stem
     text = "".join(f"{i}\n" for i in m.a_to_b)
-    cache.write_atomic_bytes(out / f"{name_a}_to_{name_b}.txt", text.encode())
+    atomic.write_atomic_bytes(out / f"{name_a}_to_{name_b}.txt", text.encode())
     colors_b = render.correspondence_colors(b.vertices)
     colors_a = render.transfer_colors(m.a_to_b, colors_b)
     render.write_colored_ply(out / f"{name_a}.ply", a.vertices, a.faces, colors_a)

@@ -17,13 +17,10 @@ and the key.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
-import io
 import json
 import os
-import tempfile
 import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -33,7 +30,8 @@ import numpy as np
 import scipy.sparse as sp
 
 import shapecorr_rs as sc
-from shapecorr import spectral
+from shapecorr.features import DESCRIPTOR_BLOCKS, spectral
+from shapecorr.runtime.atomic import atomic_write
 
 # 2: spectra at unit geodesic diameter; 3: compact CSR pointers/indices; 4: spectra at unit
 # area by default (PrecomputeConfig.spectral_scale)
@@ -41,7 +39,6 @@ FORMAT_VERSION = 4
 # The kept eigenpairs (precompute's CACHE/spectra/) are in mesh units and unchanged since 3.
 SPECTRUM_FORMAT_VERSION = 3
 SPECTRAL_SCALES = ("area", "diameter")
-DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
 
 
 @dataclass(frozen=True)
@@ -212,7 +209,7 @@ def precompute_shape(
     geodesic diameter, by ``config.spectral_scale``), and ``evals`` are in those units.
     ``gv_range`` is λ_max of the
     geometry vector in those units, fitted on the training shapes
-    (:func:`shapecorr.spectral.fit_geometry_vector_range`); it is required when ``gv`` is
+    (:func:`shapecorr.features.spectral.fit_geometry_vector_range`); it is required when ``gv`` is
     selected. A ``spectrum`` computed earlier (with ``config.n_eigen`` pairs, in the mesh's
     own units) is reused.
     """
@@ -238,24 +235,6 @@ def precompute_shape(
         "labels": labels,
         "evals": spectrum.evals,
     }
-
-
-def _atomic(path: Path, write) -> None:
-    """Call ``write(file)`` on a temporary file beside ``path``, fsync, then rename it into
-    place: readers see the old file or the complete new one, never a partial one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; caches are shared between users
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _stored(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -293,7 +272,7 @@ def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     from 41.9 to about 23 MB for about 1.2 s."""
     meta_array = np.array(json.dumps(meta, sort_keys=True))
     stored = _stored(arrays)
-    _atomic(path, lambda f: np.savez_compressed(f, meta=meta_array, **stored))
+    atomic_write(path, lambda f: np.savez_compressed(f, meta=meta_array, **stored))
 
 
 def read_reference(cache_dir: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -306,31 +285,6 @@ def read_reference(cache_dir: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
         )
     with _open_npz(path) as z:
         return z["vertices"], z["faces"]
-
-
-def write_atomic_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write ``arrays`` to ``path`` (.npz, no meta), atomically."""
-    _atomic(path, lambda f: np.savez(f, **arrays))
-
-
-def write_atomic_npy(path: Path, array: np.ndarray) -> None:
-    """Write one array to ``path`` (.npy), atomically, without an in-memory copy."""
-    _atomic(path, lambda f: np.save(f, array, allow_pickle=False))
-
-
-def write_atomic_bytes(path: Path, data: bytes) -> None:
-    _atomic(path, lambda f: f.write(data))
-
-
-def write_atomic_csv(path: Path, rows: list[dict]) -> None:
-    """``rows`` as CSV with a header of every key, in order of first appearance (a row
-    written before a column existed leaves it empty), atomically."""
-    out = io.StringIO()
-    if rows:
-        writer = csv.DictWriter(out, fieldnames=list(dict.fromkeys(k for r in rows for k in r)))
-        writer.writeheader()
-        writer.writerows(rows)
-    write_atomic_bytes(path, out.getvalue().encode())
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,12 @@
 """The thesis's non-learned and classical baselines run on a precompute cache, scored the
-same way as the network (:func:`shapecorr.evaluate.write_evaluation`):
+same way as the network (:func:`shapecorr.evaluation.scoring.write_evaluation`):
 
 - ``fmap``: functional maps + ICP + ZoomOut from each shape into the reference
-  (:mod:`shapecorr.fmaps`), on the cached HKS + SHOT of each shape;
+  (:mod:`shapecorr.features.fmaps`), on the cached HKS + SHOT of each shape;
 - ``forest``: a random forest on the cached per-vertex descriptors of the training shapes
-  (:mod:`shapecorr.forest`);
+  (:mod:`shapecorr.baselines.forest`);
 - ``blended``: blended intrinsic maps from each shape into the reference
-  (:mod:`shapecorr.blended`), from the meshes alone.
+  (:mod:`shapecorr.baselines.blended`), from the meshes alone.
 
 All read labels and the reference from the cache; the functional and blended maps also need
 each shape's mesh, which comes from the dataset the cache was precomputed from.
@@ -22,53 +22,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from shapecorr import blended, cache, datasets, fmaps, forest, metrics
-from shapecorr.evaluate import write_evaluation
-from shapecorr.train import cache_metas as _metas
-
-
-def _cached(cache_dir, split: str | None):
-    """(path, descriptors, names, labels, meta) of each cached shape of ``split``; only
-    those shapes' descriptors are read."""
-    out = [
-        (path, *cache.read_descriptors(path))
-        for path, meta in _metas(cache_dir)
-        if split is None or meta.get("split") == split
-    ]
-    if not out:
-        raise ValueError(f"no {split or ''} shapes in {cache_dir}")
-    return out
-
-
-def _meshes(cache_dir, sizes: dict[str, int], dataset) -> dict[str, tuple]:
-    """name → (vertices, faces) for the cached shapes ``sizes`` (name → vertex count), from
-    ``dataset`` (a :class:`datasets.Dataset`, a name or a folder; default: the one the
-    cache was precomputed from). A shape whose vertex count differs from the cache's
-    raises ``ValueError``: the dataset is not the one the cache was made from."""
-    if dataset is None:
-        dataset = _metas(cache_dir)[0][1].get("dataset")
-    if not isinstance(dataset, datasets.Dataset):
-        try:
-            dataset = datasets.by_name(dataset)
-        except KeyError:
-            raise ValueError(
-                f"the cache was precomputed from {dataset!r}, which cannot be opened by name: "
-                f"pass the dataset (a name or the folder of meshes)"
-            ) from None
-    by_name = {s.name: s for s in dataset.samples}
-    missing = [n for n in sizes if n not in by_name]
-    if missing:
-        raise ValueError(f"dataset {dataset.name} has no shapes {missing[:5]} of the cache")
-    out = {}
-    for name, n in sizes.items():
-        v, f = by_name[name].arrays()
-        if len(v) != n:
-            raise ValueError(
-                f"{name} has {len(v)} vertices in dataset {dataset.name} but {n} in "
-                f"{cache_dir}: pass the dataset the cache was precomputed from"
-            )
-        out[name] = (v, f)
-    return out
+from shapecorr import cache
+from shapecorr.baselines import blended, forest
+from shapecorr.cache.reader import CacheDir
+from shapecorr.evaluation import metrics
+from shapecorr.evaluation.scoring import write_evaluation
+from shapecorr.features import fmaps
 
 
 def _reference_descriptors(cache_dir, shapes, blocks: tuple[str, ...]) -> np.ndarray:
@@ -76,7 +35,7 @@ def _reference_descriptors(cache_dir, shapes, blocks: tuple[str, ...]) -> np.nda
     order, as every shape's); computed with the cache's settings when the reference is not
     one of the cached shapes (FAUST_5k)."""
     meta = shapes[0][4]
-    for path, m in _metas(cache_dir):
+    for path, m in CacheDir(cache_dir).metas():
         if m.get("name") == meta.get("reference"):
             d, names, _, _ = cache.read_descriptors(path)
             return d[:, np.isin(names, blocks)]
@@ -103,12 +62,12 @@ def fmap_predictions(
     (``docs/baselines.md``). The geometry vector is left out: it is unstable between
     shapes and made the maps worse.
     """
-    shapes = [s for s in _cached(cache_dir, split) if (s[3] >= 0).any()]
+    shapes = [s for s in CacheDir(cache_dir).descriptors(split) if (s[3] >= 0).any()]
     blocks = tuple(descriptors)
     for _, _, names, _, meta in shapes:
         if not np.isin(blocks, names).all():
             raise ValueError(f"{meta['name']} lacks some of the descriptors {blocks}")
-    meshes = _meshes(cache_dir, {s[4]["name"]: len(s[3]) for s in shapes}, dataset)
+    meshes = CacheDir(cache_dir).meshes({s[4]["name"]: len(s[3]) for s in shapes}, dataset)
     target = fmaps.Basis.from_arrays(*cache.read_reference(cache_dir), config.n_eigen)
     desc_t = _reference_descriptors(cache_dir, shapes, blocks).astype(np.float64)
     out = {}
@@ -129,8 +88,10 @@ def blended_predictions(
     """name → (point map into the reference, labels) by blended intrinsic maps from each
     shape's mesh into the reference mesh; the blending uses the reference's all-pairs
     geodesics, cached under ``CACHE/geodesics`` (the same file the evaluation reads)."""
-    labels = {s[4]["name"]: s[3] for s in _cached(cache_dir, split) if (s[3] >= 0).any()}
-    meshes = _meshes(cache_dir, {n: len(lab) for n, lab in labels.items()}, dataset)
+    labels = {
+        s[4]["name"]: s[3] for s in CacheDir(cache_dir).descriptors(split) if (s[3] >= 0).any()
+    }
+    meshes = CacheDir(cache_dir).meshes({n: len(lab) for n, lab in labels.items()}, dataset)
     import shapecorr_rs as sc
 
     ref_v, ref_f = cache.read_reference(cache_dir)
@@ -147,23 +108,6 @@ def blended_predictions(
     return out
 
 
-def zoomout_predictions(
-    predictions: dict[str, tuple[np.ndarray, np.ndarray]],
-    cache_dir,
-    dataset=None,
-    k_start: int = 20,
-    k_final: int = 100,
-) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The same predictions, each refined by ZoomOut from k_start to k_final."""
-    meshes = _meshes(cache_dir, {n: len(lab) for n, (_, lab) in predictions.items()}, dataset)
-    target = fmaps.Basis.from_arrays(*cache.read_reference(cache_dir), k_final)
-    out = {}
-    for name, (p2p, labels) in tqdm(predictions.items(), desc="ZoomOut", unit="shape"):
-        source = fmaps.Basis.from_arrays(*meshes[name], k_final)
-        out[name] = (fmaps.refine_p2p(p2p, source, target, k_start, k_final), labels)
-    return out
-
-
 def forest_predictions(
     cache_dir,
     config: forest.ForestConfig,
@@ -175,9 +119,9 @@ def forest_predictions(
     """name → (predicted reference vertex, labels) by a forest trained on the ``train``
     shapes of ``train_cache`` (default: ``cache_dir``) on the cached ``descriptors``
     (default: all of them), scored on the ``split`` shapes of ``cache_dir``."""
-    train = _cached(train_cache or cache_dir, "train")
+    train = CacheDir(train_cache or cache_dir).descriptors("train")
     if train_cache is not None:
-        _check_same_setup(train_cache, cache_dir, train[0][4], _metas(cache_dir)[0][1])
+        _check_same_setup(train_cache, cache_dir, train[0][4], CacheDir(cache_dir).metas()[0][1])
     names = train[0][2]
     missing = sorted(set(descriptors or ()) - set(names.tolist()))
     if missing:
@@ -192,7 +136,7 @@ def forest_predictions(
     model = forest.DescriptorForest(config, n_jobs=n_jobs).fit(x, y, ref_vertices)
     del x, y
     out = {}
-    for _, d, shape_names, labels, meta in _cached(cache_dir, split):
+    for _, d, shape_names, labels, meta in CacheDir(cache_dir).descriptors(split):
         if not np.array_equal(shape_names, names):
             raise ValueError(f"{meta['name']} has other descriptors than the training shapes")
         if (labels >= 0).any():
@@ -234,7 +178,8 @@ def run_baseline(
     command: str | None = None,
 ):
     """Run ``method`` (``fmap``, ``forest`` or ``blended``) on ``cache_dir`` and write its
-    evaluation to ``out_dir``; returns normaliser → :class:`shapecorr.metrics.Evaluation`.
+    evaluation to ``out_dir``; returns normaliser →
+    :class:`shapecorr.evaluation.metrics.Evaluation`.
     The forest trains on the training shapes of ``train_cache`` (default ``cache_dir``) on
     the cached descriptor blocks ``forest_descriptors`` (default: all of them)."""
     fmap_config = fmap_config or fmaps.FmapConfig()

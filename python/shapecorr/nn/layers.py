@@ -43,6 +43,8 @@ import scipy.sparse as sp
 import torch
 from torch import nn
 
+from shapecorr.nn.config import ALGORITHMS
+
 __all__ = [
     "CombinedGC",
     "GeodesicConv",
@@ -54,8 +56,6 @@ __all__ = [
     "sparse_matmul",
     "spectral_matmul",
 ]
-
-ALGORITHMS = ("spectral", "patch_fft")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ Torch's worker threads that started before the mode was set keep computing with 
 (here: always the BLAS threads behind matrix products, in one case of three a share of an
 element-wise product), so the mode must be set before the process's first parallel torch
 operation. ``shapecorr``'s commands that run torch set it first thing
-(:func:`shapecorr.cli.main`); :func:`shapecorr.train.train` sets it too and says so when
+(:func:`shapecorr.cli.main`); :func:`shapecorr.training.loop.train` sets it too and says so when
 threads started earlier did not take it. Both put the calling thread back in the mode it
 had when they return (:func:`flushing`): code that needs IEEE subnormals there (Python's
 own floats, NumPy, Hypothesis, which refuses to run without them) finds them again.
@@ -32,11 +32,11 @@ from collections.abc import Iterator
 
 import torch
 
-#: What :func:`shapecorr.train.train` logs when :func:`flush_denormals` could not reach
+#: What :func:`shapecorr.training.loop.train` logs when :func:`flush_denormals` could not reach
 #: every thread.
 NOT_EVERYWHERE = (
     "warning: subnormal floats are not flushed to zero in all of torch's CPU threads (torch's "
-    "BLAS threads started before shapecorr.denormals.flush_denormals() ran, or this CPU "
+    "BLAS threads started before shapecorr.runtime.denormals.flush_denormals() ran, or this CPU "
     "cannot flush); CPU training can slow down several-fold as the network grows confident. "
     "Call flush_denormals() before any other torch work, or use the shapecorr command."
 )

@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 import shapecorr_rs as sc
-from shapecorr import spectral
+from shapecorr.features import spectral
 
 
 @dataclass(frozen=True)

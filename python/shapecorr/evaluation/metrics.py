@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 import shapecorr_rs as sc
-from shapecorr.cache import write_atomic_bytes, write_atomic_npy
+from shapecorr.runtime.atomic import write_atomic_bytes, write_atomic_npy
 
 GEODESICS_FORMAT_VERSION = 1
 NORMALISERS = ("sqrt_area", "diameter")

@@ -20,6 +20,7 @@ shape with DistributedDataParallel; rank 0 writes the files.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import os
 import sys
@@ -35,9 +36,12 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shapecorr import cache
-from shapecorr.denormals import NOT_EVERYWHERE, flushing
-from shapecorr.layers import TorchPatchOperator
-from shapecorr.network import NetworkConfig, TrainConfig, build_model, select_descriptors
+from shapecorr.cache.reader import CacheDir
+from shapecorr.nn.config import NetworkConfig, TrainConfig, config_path, load_config
+from shapecorr.nn.layers import TorchPatchOperator
+from shapecorr.nn.network import build_model, select_descriptors
+from shapecorr.runtime import atomic
+from shapecorr.runtime.denormals import NOT_EVERYWHERE, flushing
 
 CHECKPOINT_VERSION = 1
 PRECISIONS = ("fp32", "bf16")
@@ -99,36 +103,6 @@ def _read_operator(path: Path) -> TorchPatchOperator:
     return TorchPatchOperator.from_scipy(patch, config["n_rho"], config["n_theta"])
 
 
-def cache_files(cache_dir: str | os.PathLike) -> list[Path]:
-    """The sample files of a precompute cache, sorted by name."""
-    files = sorted(p for p in Path(cache_dir).glob("*.npz") if p.is_file())
-    if not files:
-        raise FileNotFoundError(
-            f"no cached samples (*.npz) in {cache_dir}: run `shapecorr precompute` first"
-        )
-    return files
-
-
-def cache_metas(cache_dir: str | os.PathLike) -> list[tuple[Path, dict]]:
-    """(path, meta) of every sample file of a cache, without reading any arrays. The files
-    must have been precomputed alike (:func:`cache.same_setup`) and hold each shape once,
-    or a ValueError names the file at fault."""
-    out, seen = [], {}
-    for path in cache_files(cache_dir):
-        meta = cache.read_meta(path)
-        if out and not cache.same_setup(meta, out[0][1]):
-            raise ValueError(f"{path.name} was precomputed differently from the rest of the cache")
-        name = meta.get("name", path.stem)
-        if name in seen:
-            raise ValueError(
-                f"{path.name} and {seen[name]} both hold shape {name!r}: the mesh or the "
-                f"settings changed since an earlier precompute; delete the stale file"
-            )
-        seen[name] = path.name
-        out.append((path, meta))
-    return out
-
-
 def load_shapes(
     cache_dir: str | os.PathLike,
     blocks: tuple[str, ...],
@@ -137,9 +111,9 @@ def load_shapes(
 ) -> tuple[list[Shape], dict]:
     """Every cached sample as a :class:`Shape` on ``device``, and the cache's common meta
     (n_classes, reference, precompute config, gv range). Samples must agree on those
-    (:func:`cache_metas`). With ``operators_on_disk`` no patch operator is read now: each
+    (:meth:`CacheDir.metas`). With ``operators_on_disk`` no patch operator is read now: each
     is read from its file when its shape is used (:meth:`Shape.operator`)."""
-    metas = cache_metas(cache_dir)
+    metas = CacheDir(cache_dir).metas()
     meta = _common_meta(metas)
     shapes = []
     for path, file_meta in metas:
@@ -165,7 +139,7 @@ def load_shapes(
 
 
 def _common_meta(metas: list[tuple[Path, dict]]) -> dict:
-    """The meta a cache's samples share (:func:`cache_metas`), as checkpoints record it."""
+    """The meta a cache's samples share (:meth:`CacheDir.metas`), as checkpoints record it."""
     first = metas[0][1]
     meta = {k: first.get(k) for k in ("n_classes", "reference", "dataset", "gv_range")}
     meta["precompute"] = first.get("config")
@@ -262,7 +236,7 @@ def autocast(device: torch.device, precision: str):
 def _save_atomic(obj, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
-    cache.write_atomic_bytes(path, buf.getvalue())
+    atomic.write_atomic_bytes(path, buf.getvalue())
 
 
 def _order(n: int, seed: int, epoch: int) -> list[int]:
@@ -341,12 +315,12 @@ def train(
     less memory (FAUST at 3 %: the patch matrices held are 7.4 GB).
 
     On the CPU, subnormal floats are flushed to zero while it trains, and the calling
-    thread's mode is restored after (:func:`shapecorr.denormals.flushing`; ``log`` says when
+    thread's mode is restored after (:func:`shapecorr.runtime.denormals.flushing`; ``log`` says when
     torch's threads started too early to take it).
 
     ``should_stop()`` is asked after each epoch; when it says yes (on one rank at least) the
     run stops once that epoch is checkpointed and raises :class:`TrainingStopped`, writing no
-    ``model.pt`` (:class:`shapecorr.interrupt.StopAtCheckpoint` asks it on a signal).
+    ``model.pt`` (:class:`shapecorr.runtime.interrupt.StopAtCheckpoint` asks it on a signal).
     """
     check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
@@ -382,6 +356,32 @@ def train(
             operators_on_disk=operators_on_disk,
             should_stop=should_stop,
         )
+
+
+def train_config(
+    cache_dir: str | os.PathLike,
+    config: str | os.PathLike,
+    run_dir: str | os.PathLike | None = None,
+    *,
+    epochs: int | None = None,
+    seed: int | None = None,
+    lr: float | None = None,
+    **options,
+) -> Path:
+    """Train the experiment config ``config`` (a TOML file, or a shipped name such as
+    ``full``, :func:`shapecorr.nn.config.config_path`) on ``cache_dir`` into ``run_dir``
+    (default ``runs/CONFIG``), with ``epochs``, ``seed`` and ``lr`` overriding the config's
+    where given; ``options`` are :func:`train`'s. Returns the run folder, which holds
+    ``model.pt``, ``last.pt`` and ``metrics.csv``."""
+    path = config_path(config)
+    net, training = load_config(path)
+    given = (("epochs", epochs), ("seed", seed), ("lr", lr))
+    overrides = {k: v for k, v in given if v is not None}
+    if overrides:
+        training = dataclasses.replace(training, **overrides)
+    run = Path(run_dir or Path("runs") / path.stem)
+    train(cache_dir, run, net, training, config_text=path.read_text(), **options)
+    return run
 
 
 def _fit(
@@ -450,9 +450,9 @@ def _fit(
     if rank == 0:
         run.mkdir(parents=True, exist_ok=True)
         if config_text is not None:
-            cache.write_atomic_bytes(run / "config.toml", config_text.encode())
+            atomic.write_atomic_bytes(run / "config.toml", config_text.encode())
         if rows:  # a resumed log, with the columns filled in that older runs lacked
-            cache.write_atomic_csv(run / "metrics.csv", rows)
+            atomic.write_atomic_csv(run / "metrics.csv", rows)
     trained = model
     if world > 1:
         trained = torch.nn.parallel.DistributedDataParallel(
@@ -536,7 +536,7 @@ def _fit(
                 "metrics": rows,
             }
             _save_atomic(ckpt, last)
-            cache.write_atomic_csv(run / "metrics.csv", rows)
+            atomic.write_atomic_csv(run / "metrics.csv", rows)
             if board is not None:
                 for k, v in row.items():
                     if k != "epoch" and isinstance(v, int | float):  # not text columns
@@ -613,14 +613,14 @@ def _finished(
     epochs or more and may be resumed (:func:`_resumable`): write the run's files as the end
     of training would (config, metrics log, ``model.pt`` with the checkpoint's weights) and
     return the metrics rows, without loading any shape."""
-    meta = _common_meta(cache_metas(cache_dir))
+    meta = _common_meta(CacheDir(cache_dir).metas())
     ckpt = _resumable(ckpt, last, network, training, meta, cache_dir)
     rows = ckpt["metrics"]
     if int(os.environ.get("RANK", "0")) == 0:
         run = last.parent
         if config_text is not None:
-            cache.write_atomic_bytes(run / "config.toml", config_text.encode())
-        cache.write_atomic_csv(run / "metrics.csv", rows)
+            atomic.write_atomic_bytes(run / "config.toml", config_text.encode())
+        atomic.write_atomic_csv(run / "metrics.csv", rows)
         header = {
             "network": asdict(network),
             "train": asdict(training),

@@ -6,24 +6,35 @@ table, ``shapecorr experiment 4.2``). Its record lands in ``docs/results/ID/``:
 ``evaluation.json`` (the scores, from ``evaluate`` or ``baseline``), the curves, the
 training ``metrics.csv`` for learned methods and ``run.json`` (the commands, the epochs run
 against the epochs configured, wall time, machine, git commit). ``shapecorr report``
-(:mod:`shapecorr.report`) reads those folders only, so every number in
+(:mod:`shapecorr.lab.report`) reads those folders only, so every number in
 ``docs/results.md`` names the run behind it.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from shapecorr import cache, metrics
-from shapecorr.provenance import git_commit, machine
+from shapecorr import cache
+from shapecorr.cache import CacheDir
+from shapecorr.cache.driver import precompute
+from shapecorr.evaluation import metrics
+from shapecorr.nn.config import config_path, load_config
+from shapecorr.runtime import atomic
+from shapecorr.runtime.provenance import git_commit, machine
+
+#: The thesis's precompute settings (soft weights, radius 1 % of the geodesic diameter, 150
+#: splines), which a row changes only where it says so (:meth:`Experiment.precompute_config`).
+THESIS_PRECOMPUTE = cache.PrecomputeConfig(radius=0.01, interpolation="soft", gv_basis=150)
 
 FAUST_TEST = "FAUST registrations, 80 train / 20 test, reference tr_reg_000"
 
@@ -84,8 +95,8 @@ class Experiment:
         return f"runs/{self.id}/t{k}-r{r}" if self.protocol else f"runs/{self.id}"
 
     def unit_dataset(self, k: int) -> str:
-        """The dataset with test set k held out (:func:`shapecorr.datasets.test_set_name`)."""
-        from shapecorr.datasets import test_set_name
+        """The dataset with test set k held out (:func:`shapecorr.data.datasets.test_set_name`)."""
+        from shapecorr.data.datasets import test_set_name
 
         return self.dataset if k == 1 else test_set_name(self.dataset, k)
 
@@ -99,6 +110,59 @@ class Experiment:
         gv = "" if self.gv_basis is None else f"_gv{self.gv_basis}"
         weights = "" if self.interpolation is None else f"_{self.interpolation}"
         return dataset + radius + gv + weights
+
+    def precompute_config(self, spectral_scale: str | None = None) -> cache.PrecomputeConfig:
+        """The settings this row precomputes with: the thesis's (:data:`THESIS_PRECOMPUTE`)
+        but for its radius, geometry-vector basis and patch weights."""
+        changed = {
+            "radius": self.radius,
+            "gv_basis": self.gv_basis,
+            "interpolation": self.interpolation,
+            "spectral_scale": spectral_scale,
+        }
+        return dataclasses.replace(
+            THESIS_PRECOMPUTE, **{k: v for k, v in changed.items() if v is not None}
+        )
+
+    def baseline_options(self, seed: int = 0) -> dict:
+        """The keyword arguments of :func:`shapecorr.baselines.runner.run_baseline` that
+        this row's extra options (``--descriptors A B``, ``--trees N``, ``--min-leaf N``,
+        ``--jobs N``, ``--zoomout-samples N``, as ``shapecorr baseline`` takes them) and
+        ``seed`` stand for."""
+        from shapecorr.baselines.blended import BlendedConfig
+        from shapecorr.baselines.forest import ForestConfig
+        from shapecorr.features.fmaps import FmapConfig
+
+        given: dict[str, list[str]] = {}
+        for word in self.options:
+            if word.startswith("--"):
+                given[word] = []
+            elif given:
+                given[next(reversed(given))].append(word)
+        unknown = set(given) - {
+            "--descriptors",
+            "--trees",
+            "--min-leaf",
+            "--jobs",
+            "--zoomout-samples",
+        }
+        if unknown or any(not v for v in given.values()):
+            raise ValueError(f"{self.id}: cannot read the baseline options {self.options}")
+
+        def number(flag: str, default: int) -> int:
+            return int(given[flag][0]) if flag in given else default
+
+        options = {
+            "n_jobs": number("--jobs", -1),  # the command line's default: every core
+            "forest_config": ForestConfig(
+                n_trees=number("--trees", 16), min_samples_leaf=number("--min-leaf", 5), seed=seed
+            ),
+            "fmap_config": FmapConfig(zoomout_samples=number("--zoomout-samples", 0)),
+            "blended_config": BlendedConfig(seed=seed),
+        }
+        if "--descriptors" in given:
+            options["forest_descriptors"] = tuple(given["--descriptors"])
+        return options
 
     def precompute(self, dataset: str, jobs: int) -> list[str]:
         """The precompute command line of ``dataset`` for this row (without extra options)."""
@@ -738,7 +802,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
         "28.97, dog6 54.00, horse6 65.58 %. Behind the 251-d network on the same operator "
         "(51.18 % after its 56, t4.5-full-toolbox-r2), as in the thesis, by 2.2 points instead "
         "of the thesis's 15.6. Epochs 31-54 slowed from 153 to 380 s with subnormal floats in a"
-        " confident softmax; flushed to zero (shapecorr.denormals), epochs 55-85 took 75-189 s "
+        " confident softmax; flushed to zero (shapecorr.runtime.denormals), epochs 55-85 took "
+        "75-189 s "
         "(over 103 only beside tests or CI).",
     ),
     Experiment(
@@ -1065,37 +1130,68 @@ def complete_model(exp: Experiment) -> Experiment | None:
 
 
 def _configured_epochs(config: str) -> int:
-    from shapecorr import network
-    from shapecorr.cli import _config_path
-
-    return network.load_config(_config_path(config))[1].epochs
+    return load_config(config_path(config))[1].epochs
 
 
 def configured_seed(config: str) -> int:
-    from shapecorr import network
-    from shapecorr.cli import _config_path
+    return load_config(config_path(config))[1].seed
 
-    return network.load_config(_config_path(config))[1].seed
+
+@dataclass(frozen=True)
+class Step:
+    """One command of an experiment: ``argv``, the ``shapecorr`` command line a user would
+    type for it (what ``--list`` prints and ``run.json`` records), and ``call``, the library
+    call that runs it."""
+
+    argv: list[str]
+    call: Callable[[], None]
 
 
 def commands(exp: Experiment, epochs: int | None = None, jobs: int = 2) -> list[list[str]]:
     """The ``shapecorr`` command lines an experiment runs, in order: precompute (only into
     an empty cache folder), then train + evaluate or the baseline; for a repeated row
     (:attr:`Experiment.protocol`) that chain for every test set and seed."""
-    return [cmd for _, chain in plan(exp, epochs, jobs) for cmd in chain]
+    return [step.argv for _, chain in plan(exp, epochs, jobs) for step in chain]
 
 
 def plan(
-    exp: Experiment, epochs: int | None = None, jobs: int = 2
-) -> list[tuple[tuple[int, int], list[list[str]]]]:
-    """The command chain of every run behind the row, by (test set, repeat): the second
+    exp: Experiment,
+    epochs: int | None = None,
+    jobs: int = 2,
+    should_stop: Callable[[], bool] | None = None,
+) -> list[tuple[tuple[int, int], list[Step]]]:
+    """The steps of every run behind the row, by (test set, repeat): the second
     repeat of a test set trains with the config's seed + 1 into a run folder of its own
-    (``runs/CACHE-CONFIG-seed1``), and so on; a cache is precomputed once."""
+    (``runs/CACHE-CONFIG-seed1``), and so on; a cache is precomputed once. A training step
+    asks ``should_stop`` after each epoch (:func:`shapecorr.training.loop.train`)."""
     planned, caches = [], set()
     for k, r in exp.units():
-        chain = _chain(exp, exp.unit_dataset(k), r - 1, exp.unit_out(k, r), epochs, jobs, caches)
+        dataset, out = exp.unit_dataset(k), exp.unit_out(k, r)
+        chain = _chain(exp, dataset, r - 1, out, epochs, jobs, caches, should_stop)
         planned.append(((k, r), chain))
     return planned
+
+
+def _precompute_step(
+    exp: Experiment,
+    dataset: str,
+    jobs: int,
+    gv_range_from: str | None = None,
+    spectral_scale: str | None = None,
+) -> Step:
+    argv = exp.precompute(dataset, jobs)
+    argv += [] if gv_range_from is None else ["--gv-range-from", gv_range_from]
+    argv += [] if spectral_scale is None else ["--spectral-scale", spectral_scale]
+    config = exp.precompute_config(spectral_scale)
+    out = f"cache/{exp.cache_name(dataset)}"
+
+    def call():
+        report = precompute(dataset, out, config, jobs=jobs, gv_range_from=gv_range_from)
+        print(report.summary())
+        if not report.ok:
+            raise RuntimeError(f"`shapecorr {' '.join(argv)}` failed for {sorted(report.failed)}")
+
+    return Step(argv, call)
 
 
 def _chain(
@@ -1106,41 +1202,95 @@ def _chain(
     epochs: int | None,
     jobs: int,
     planned: set[str],
-) -> list[list[str]]:
-    """One run's commands: ``dataset`` precomputed if its cache is empty and not in
+    should_stop: Callable[[], bool] | None = None,
+) -> list[Step]:
+    """One run's steps: ``dataset`` precomputed if its cache is empty and not in
     ``planned`` (the caches earlier chains precompute; this one's are added), trained with
     seed offset ``repeat`` (or the baseline drawn with seed ``repeat``), scored into ``out``."""
-    cmds, train_cache = [], f"cache/{exp.cache_name(dataset)}"
-    if not _has_samples(train_cache) and train_cache not in planned:
-        cmds.append(exp.precompute(dataset, jobs))
+    steps, train_cache = [], f"cache/{exp.cache_name(dataset)}"
+    if not CacheDir(train_cache).has_samples() and train_cache not in planned:
+        steps.append(_precompute_step(exp, dataset, jobs))
         planned.add(train_cache)
     test_cache = train_cache
     if exp.test_dataset:
         test_cache = f"cache/{exp.cache_name(exp.test_dataset)}"
-        if not _has_samples(test_cache):
-            scale = _spectral_scale(train_cache)  # the test set in the training cache's units
-            cmds.append(
-                exp.precompute(exp.test_dataset, jobs)
-                + ["--gv-range-from", train_cache]
-                + ([] if scale is None else ["--spectral-scale", scale])
-            )
+        if not CacheDir(test_cache).has_samples():
+            # the test set in the training cache's units
+            scale = CacheDir(train_cache).spectral_scale()
+            steps.append(_precompute_step(exp, exp.test_dataset, jobs, train_cache, scale))
     if exp.method == "train":
-        # shared by rows that train the same model
-        run = _run_folder(exp, dataset, repeat)
-        train = ["train", "--cache", train_cache, "--config", exp.config, "--out", run, "--resume"]
-        if repeat:
-            train += ["--seed", str(configured_seed(exp.config) + repeat)]
-        cmds.append(train + ([] if epochs is None else ["--epochs", str(epochs)]))
-        evaluate = ["evaluate", "--model", f"{run}/model.pt", "--cache", test_cache, "--out", out]
-        cmds.append(evaluate + (["--refine"] if exp.refine else []))
+        steps += _train_steps(
+            exp, dataset, repeat, train_cache, test_cache, out, epochs, should_stop
+        )
     else:
-        baseline = ["baseline", exp.method, "--cache", test_cache, "--out", out]
-        if exp.method == "forest" and test_cache != train_cache:
-            baseline += ["--train-cache", train_cache]
-        if repeat:
-            baseline += ["--seed", str(repeat)]
-        cmds.append(baseline + list(exp.options))
-    return cmds
+        steps.append(_baseline_step(exp, repeat, train_cache, test_cache, out))
+    return steps
+
+
+def _train_steps(
+    exp: Experiment,
+    dataset: str,
+    repeat: int,
+    train_cache: str,
+    test_cache: str,
+    out: str,
+    epochs: int | None,
+    should_stop: Callable[[], bool] | None,
+) -> list[Step]:
+    from shapecorr.evaluation.predict import evaluate_model
+    from shapecorr.training.loop import train_config
+
+    run = _run_folder(exp, dataset, repeat)  # shared by rows that train the same model
+    seed = configured_seed(exp.config) + repeat if repeat else None
+    argv = ["train", "--cache", train_cache, "--config", exp.config, "--out", run, "--resume"]
+    argv += [] if seed is None else ["--seed", str(seed)]
+    argv += [] if epochs is None else ["--epochs", str(epochs)]
+
+    def train():
+        train_config(
+            train_cache,
+            exp.config,
+            run,
+            epochs=epochs,
+            seed=seed,
+            resume=True,
+            should_stop=should_stop,
+        )
+
+    model = f"{run}/model.pt"
+    evaluate = ["evaluate", "--model", model, "--cache", test_cache, "--out", out]
+    evaluate += ["--refine"] if exp.refine else []
+    command = "shapecorr " + " ".join(evaluate)
+
+    def score():
+        evaluate_model(model, test_cache, out, refine=exp.refine, command=command)
+
+    return [Step(argv, train), Step(evaluate, score)]
+
+
+def _baseline_step(
+    exp: Experiment, repeat: int, train_cache: str, test_cache: str, out: str
+) -> Step:
+    from shapecorr.baselines.runner import run_baseline
+
+    argv = ["baseline", exp.method, "--cache", test_cache, "--out", out]
+    other_train = exp.method == "forest" and test_cache != train_cache
+    argv += ["--train-cache", train_cache] if other_train else []
+    argv += ["--seed", str(repeat)] if repeat else []
+    argv += list(exp.options)
+    command = "shapecorr " + " ".join(argv)
+
+    def call():
+        run_baseline(
+            exp.method,
+            test_cache,
+            out,
+            train_cache=train_cache if other_train else None,
+            command=command,
+            **exp.baseline_options(seed=repeat),
+        )
+
+    return Step(argv, call)
 
 
 def _run_folder(exp: Experiment, dataset: str, repeat: int = 0) -> str:
@@ -1149,25 +1299,12 @@ def _run_folder(exp: Experiment, dataset: str, repeat: int = 0) -> str:
     return f"runs/{exp.cache_name(dataset)}-{exp.config}" + (f"-seed{repeat}" if repeat else "")
 
 
-def _spectral_scale(cache_dir: str) -> str | None:
-    """The spectral scale a filled cache folder was precomputed at; None if it is empty."""
-    files = sorted(Path(cache_dir).glob("*.npz"))
-    if not files:
-        return None
-    return cache.config_from_meta(cache.read_meta(files[0])["config"]).spectral_scale
-
-
-def _has_samples(cache_dir: str) -> bool:
-    """A cache folder already filled is used as it is (train and evaluate check that its
-    settings match); an empty or missing one is precomputed first."""
-    return any(Path(cache_dir).glob("*.npz"))
-
-
 def run(
     exp: Experiment,
     results: str | os.PathLike = "docs/results",
     epochs: int | None = None,
     execute: bool = True,
+    should_stop: Callable[[], bool] | None = None,
 ) -> Path:
     """Run one experiment and record it under ``results/ID``.
 
@@ -1175,29 +1312,20 @@ def run(
     recorded, with the command, machine and commit that its ``evaluation.json`` names (or
     null where an older one names none), after checking that it scored the cache and method
     this experiment stands for."""
-    from shapecorr.cli import main
-
-    planned = plan(exp, epochs)
+    planned = plan(exp, epochs, should_stop=should_stop)
     done = []
     t0 = time.time()
     if execute:
-        for cmd in (cmd for _, chain in planned for cmd in chain):
-            code = main(cmd)
-            if code in (130, 143):  # shapecorr train stopped at a checkpoint by a signal
-                raise RuntimeError(
-                    f"`shapecorr {cmd[0]}` stopped at a checkpoint on a signal; "
-                    "the same `shapecorr experiment` command resumes it"
-                )
-            if code:
-                raise RuntimeError(f"`shapecorr {' '.join(cmd)}` failed with exit code {code}")
-            done.append("shapecorr " + " ".join(cmd))
+        for step in (step for _, chain in planned for step in chain):
+            step.call()
+            done.append("shapecorr " + " ".join(step.argv))
     units = {}
     for (k, r), chain in planned:
         evaluation = Path(exp.unit_out(k, r)) / "evaluation.json"
         if not evaluation.is_file():
             raise FileNotFoundError(f"{evaluation} is missing: run the experiment first")
         units[(k, r)] = json.loads(evaluation.read_text())
-        _check_matches(exp, units[(k, r)], chain[-1], evaluation.parent)
+        _check_matches(exp, units[(k, r)], chain[-1].argv, evaluation.parent)
     scored = _combine(exp, units) if exp.protocol else units[(1, 1)]
     dest = Path(results) / exp.id
     dest.mkdir(parents=True, exist_ok=True)
@@ -1224,13 +1352,13 @@ def run(
                 raise ValueError(f"{exp.unit_out(k, r)} does not say how many epochs it had")
             rows = rows[:n]  # the model that was scored, not later epochs
             name = f"metrics_t{k}-r{r}.csv" if exp.protocol else "metrics.csv"
-            cache.write_atomic_csv(dest / name, rows)
+            atomic.write_atomic_csv(dest / name, rows)
             trained.append(n)
             seconds += sum(float(row["seconds"]) for row in rows)
         record["epochs_run"] = min(trained)
         record["epochs_configured"] = _configured_epochs(exp.config)
         record["training_seconds"] = round(seconds, 1)
-    cache.write_atomic_bytes(dest / "run.json", json.dumps(record, indent=1).encode())
+    atomic.write_atomic_bytes(dest / "run.json", json.dumps(record, indent=1).encode())
     return dest
 
 
@@ -1298,14 +1426,14 @@ def _combine(exp: Experiment, units: dict[tuple[int, int], dict]) -> dict:
         scored[normaliser] = ev.to_dict()
         ev.to_csv(out / f"curve_{normaliser}.csv")
         metrics.plot_curves({exp.row: ev}, out / f"curve_{normaliser}.png", title=exp.id)
-    cache.write_atomic_csv(
+    atomic.write_atomic_csv(
         out / "runs.csv",
         [
             {key: run[key] for key in run if key != "test"} | {"test": " ".join(run["test"])}
             for run in runs
         ],
     )
-    cache.write_atomic_bytes(out / "evaluation.json", json.dumps(scored, indent=1).encode())
+    atomic.write_atomic_bytes(out / "evaluation.json", json.dumps(scored, indent=1).encode())
     return scored
 
 

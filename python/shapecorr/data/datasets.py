@@ -602,9 +602,9 @@ def folder(
 def synthetic(
     n_shapes: int = 12, n_test: int = 2, n_vertices: int = 3000, seed: int = 0
 ) -> Dataset:
-    """The built-in synthetic dataset (:mod:`shapecorr.synthetic`): articulated figures in
+    """The built-in synthetic dataset (:mod:`shapecorr.data.synthetic`): articulated figures in
     near-isometric poses of one template, identity ground truth, the last ``n_test`` held out."""
-    from shapecorr import synthetic as syn
+    from shapecorr.data import synthetic as syn
 
     shapes = syn.synthetic_dataset(n_shapes=n_shapes, n_vertices=n_vertices, seed=seed)
     samples = [

@@ -1,56 +1,27 @@
-"""Network architectures for dense correspondence as per-vertex classification, and the
-experiment configs that choose them.
-
-Correspondence is learned as classification (thesis §3.2, eq. 3.2): a shape's vertex is
-labelled with the index of its corresponding vertex on the reference shape, and the network
-maps per-vertex descriptors (V, D) and the shape's patch operator to logits (V, n_classes);
-the trainer applies the softmax cross-entropy. Two architectures:
-
-- ``"gc_concat"``, the thesis's model (Fig. 3.2): input → combined GC layers (dropout → GC →
-  angular max-pooling → batch norm, :class:`shapecorr.layers.CombinedGC`) → concatenation of
-  the input and every GC layer's output → linear → n_classes. Its ablations (Tables 4.2, 4.3)
-  are config fields: fewer GC layers, no concatenation, an input linear layer, adjusted linear
-  layers, fewer descriptor blocks.
-- ``"gcnn3"``, Masci et al. 2015's FAUST network: LIN16 → GC32 → AMP → GC64 → AMP → GC128 →
-  AMP → LIN256 → LIN n_classes, ReLU after every layer but the last.
-
-The thesis gives no layer widths; ``gc_widths = (32, 64, 128)`` is our choice, following
-GCNN3. One TOML file per experiment holds a ``[network]`` and a ``[train]`` table
-(:func:`load_config`).
-"""
+"""The configs of a network and its training: one TOML file per experiment with a
+``[network]`` table (:class:`NetworkConfig`) and a ``[train]`` table (:class:`TrainConfig`),
+read by :func:`load_config`; the shipped ones are named by :func:`config_path`. Needs no
+torch, so the experiments can read a config's epochs and seed without it."""
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
-import torch
-from torch import nn
 
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-from shapecorr.layers import ALGORITHMS, CombinedGC, TorchPatchOperator
+from shapecorr.features import DESCRIPTOR_BLOCKS
 
-__all__ = [
-    "ARCHITECTURES",
-    "ConcatLinear",
-    "CorrespondenceNet",
-    "NetworkConfig",
-    "TrainConfig",
-    "build_model",
-    "load_config",
-    "select_descriptors",
-]
+#: How GC layers are evaluated (:class:`shapecorr.nn.layers.GeodesicConv`).
+ALGORITHMS = ("spectral", "patch_fft")
 
 ARCHITECTURES = ("gc_concat", "gcnn3")
 INPUT_NORMS = ("none", "standardize")
-DESCRIPTOR_BLOCKS = ("gv", "hks", "wks", "shot")
+
 
 # Field values that "architecture" implies when a dict or TOML file leaves them out.
 PRESETS: dict[str, dict] = {
@@ -160,7 +131,7 @@ class NetworkConfig:
         The thesis does not say; the blocks differ in scale by two orders of magnitude
         (FAUST: HKS std 2.3, SHOT 0.04), and standardising took the full model from 3.2 % to
         35.4 % test accuracy after one FAUST epoch (``docs/training.md``).
-    gc_algorithm: how GC layers are evaluated (:class:`shapecorr.layers.GeodesicConv`).
+    gc_algorithm: how GC layers are evaluated (:class:`shapecorr.nn.layers.GeodesicConv`).
     """
 
     architecture: str = "gc_concat"
@@ -323,177 +294,20 @@ def load_config(path: str | Path) -> tuple[NetworkConfig, TrainConfig]:
         raise type(e)(f"{path}: {e}") from e
 
 
-# ---------------------------------------------------------------------------------------------
-# Inputs
-# ---------------------------------------------------------------------------------------------
+#: The shipped configs, in the wheel (the checkout's ``configs/`` links here).
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
-def select_descriptors(descriptors, descriptor_names, blocks):
-    """The columns of ``descriptors`` (V, D) whose block name in ``descriptor_names`` (D,) is
-    one of ``blocks``, in the order of ``blocks``: (V, D') of the same type (numpy array or
-    torch tensor). Raises a ValueError naming a block that the cache does not hold."""
-    names = np.asarray(descriptor_names).astype(str)
-    if descriptors.ndim != 2 or descriptors.shape[1] != names.shape[0]:
-        raise ValueError(
-            f"descriptors must have shape (V, {names.shape[0]}) to match descriptor_names, got "
-            f"{tuple(descriptors.shape)}"
-        )
-    if isinstance(blocks, str):
-        blocks = (blocks,)
-    present = list(dict.fromkeys(names))
-    columns = []
-    for block in blocks:
-        idx = np.flatnonzero(names == block)
-        if idx.size == 0:
-            raise ValueError(
-                f"descriptor block {block!r} is not in the cache, which holds "
-                f"{', '.join(present) or 'nothing'}; recompute the cache with {block!r} in "
-                "PrecomputeConfig.descriptors, or drop it from the network's descriptors"
-            )
-        columns.append(idx)
-    columns = np.concatenate(columns)
-    if isinstance(descriptors, torch.Tensor):
-        return descriptors[:, torch.from_numpy(columns).to(descriptors.device)]
-    return descriptors[:, columns]
-
-
-# ---------------------------------------------------------------------------------------------
-# Modules
-# ---------------------------------------------------------------------------------------------
-
-
-class ConcatLinear(nn.Module):
-    """A linear layer on the concatenation of several inputs, stored as one weight block per
-    input: Σ_i x_i @ W_iᵀ + b, with x_i (V, d_i) → (V, out).
-
-    Equal to ``nn.Linear(Σ d_i, out)`` on ``torch.cat(xs, 1)`` (same initialisation, ±1/√Σd_i),
-    but autograd computes no gradient for an input that needs none: on FAUST the 795-d input
-    block is 78 % of the classifier's input, and its (V, 795) gradient would cost one
-    6890 × 6890 × 795 product per step for nothing.
-    """
-
-    def __init__(self, in_dims: list[int] | tuple[int, ...], out_features: int):
-        super().__init__()
-        self.in_dims = tuple(int(d) for d in in_dims)
-        self.out_features = int(out_features)
-        bound = 1.0 / math.sqrt(sum(self.in_dims))
-        self.weights = nn.ParameterList(
-            nn.Parameter(torch.empty(out_features, d).uniform_(-bound, bound)) for d in in_dims
-        )
-        self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
-
-    def extra_repr(self) -> str:
-        return f"in_dims={self.in_dims}, out_features={self.out_features}"
-
-    def forward(self, xs: list[torch.Tensor]) -> torch.Tensor:
-        if len(xs) != len(self.in_dims):
-            raise ValueError(f"expected {len(self.in_dims)} inputs, got {len(xs)}")
-        out = torch.addmm(self.bias, xs[0], self.weights[0].t())
-        for x, w in zip(xs[1:], self.weights[1:], strict=True):
-            # In place: addmm's backward does not need its input. Autocast does not cast
-            # in-place products, so the operands follow ``out`` (bf16 under autocast).
-            out = out.addmm_(x.to(out.dtype), w.t().to(out.dtype))
-        return out
-
-
-class CorrespondenceNet(nn.Module):
-    """The network of a :class:`NetworkConfig`: ``forward(x (V, in_dim), op) → logits
-    (V, n_classes)``, x the selected descriptors, op the shape's
-    :class:`shapecorr.layers.TorchPatchOperator`."""
-
-    def __init__(self, config: NetworkConfig, in_dim: int, n_classes: int):
-        super().__init__()
-        if in_dim < 1 or n_classes < 1:
-            raise ValueError(f"in_dim and n_classes must be positive, got {in_dim}, {n_classes}")
-        self.config = config
-        self.in_dim, self.n_classes = int(in_dim), int(n_classes)
-        c = config
-        if c.input_norm == "standardize":  # identity until set_input_statistics
-            self.register_buffer("input_shift", torch.zeros(in_dim))
-            self.register_buffer("input_scale", torch.ones(in_dim))
-        width = in_dim
-        self.input_linear = None
-        if c.input_linear is not None:
-            self.input_linear = nn.Linear(in_dim, c.input_linear)
-            width = c.input_linear
-        self.gc = nn.ModuleList()
-        for w in c.gc_widths:
-            self.gc.append(
-                CombinedGC(
-                    width,
-                    w,
-                    dropout=c.dropout,
-                    n_rho=c.n_rho,
-                    n_theta=c.n_theta,
-                    batch_norm=c.batch_norm,
-                    relu=c.gc_relu,
-                    algorithm=c.gc_algorithm,
-                )
-            )
-            width = w
-        self.adjusted = None
-        gc_dims = list(c.gc_widths)
-        if c.adjusted_linear is not None:
-            self.adjusted = nn.ModuleList(nn.Linear(w, c.adjusted_linear) for w in c.gc_widths)
-            gc_dims = [c.adjusted_linear] * len(c.gc_widths)
-        head_dims = ([in_dim] + gc_dims) if c.concat else gc_dims[-1:]
-        self.head_dropout = nn.Dropout(c.head_dropout) if c.head_dropout > 0 else None
-        if c.classifier_hidden is not None:
-            self.hidden = ConcatLinear(head_dims, c.classifier_hidden)
-            self.classifier = nn.Linear(c.classifier_hidden, n_classes)
-        else:
-            self.hidden = None
-            self.classifier = ConcatLinear(head_dims, n_classes)
-
-    def set_input_statistics(self, xs) -> None:
-        """Fix the input standardisation (``input_norm = "standardize"``) from the training
-        shapes' inputs ``xs`` (a list of (V_i, in_dim) tensors): per channel, the mean and the
-        standard deviation over all their vertices, pooled. A channel that is constant over
-        the training set is only shifted. Saved with the model's state."""
-        if self.config.input_norm != "standardize":
-            raise ValueError(f"input_norm is {self.config.input_norm!r}, not 'standardize'")
-        total = torch.zeros(self.in_dim, dtype=torch.float64)
-        total_sq = torch.zeros(self.in_dim, dtype=torch.float64)
-        count = 0
-        for x in xs:
-            if x.dim() != 2 or x.shape[1] != self.in_dim:
-                raise ValueError(f"inputs must have shape (V, {self.in_dim}), got {tuple(x.shape)}")
-            x64 = x.detach().to("cpu", torch.float64)
-            total += x64.sum(0)
-            total_sq += (x64 * x64).sum(0)
-            count += x64.shape[0]
-        if count == 0:
-            raise ValueError("no training vertices to standardise the inputs over")
-        mean = total / count
-        var = (total_sq / count - mean * mean).clamp_min(0.0)
-        std = var.sqrt()
-        std = torch.where(std > 1e-12 * mean.abs().clamp_min(1.0), std, torch.ones_like(std))
-        self.input_shift.copy_(mean.to(self.input_shift.dtype))
-        self.input_scale.copy_(std.to(self.input_scale.dtype))
-
-    def forward(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
-        if x.dim() != 2 or x.shape[1] != self.in_dim:
-            raise ValueError(f"x must have shape (V, {self.in_dim}), got {tuple(x.shape)}")
-        if x.shape[0] != op.n_vertices:
-            raise ValueError(f"x has {x.shape[0]} vertices, the patch operator {op.n_vertices}")
-        if self.config.input_norm == "standardize":
-            x = (x - self.input_shift) / self.input_scale
-        h = x if self.input_linear is None else torch.relu(self.input_linear(x))
-        outputs = []
-        for layer in self.gc:
-            h = layer(h, op)
-            outputs.append(h)
-        if self.adjusted is not None:
-            outputs = [torch.relu(lin(o)) for lin, o in zip(self.adjusted, outputs, strict=True)]
-        parts = [x, *outputs] if self.config.concat else outputs[-1:]
-        if self.head_dropout is not None:
-            parts = [self.head_dropout(p) for p in parts]
-        if self.hidden is None:
-            return self.classifier(parts)
-        return self.classifier(torch.relu(self.hidden(parts)))
-
-
-def build_model(config: NetworkConfig, in_dim: int, n_classes: int) -> CorrespondenceNet:
-    """The network of ``config`` for ``in_dim`` input channels (the selected descriptors'
-    width) and ``n_classes`` labels (the reference shape's vertex count)."""
-    return CorrespondenceNet(config, in_dim, n_classes)
+def config_path(name: str | Path) -> Path:
+    """A config file by path, or by name among the shipped configs (``full``,
+    ``thesis/full``). Raises FileNotFoundError naming the known names."""
+    p = Path(name)
+    if p.is_file():
+        return p
+    named = CONFIGS / f"{name}.toml"
+    if named.is_file():
+        return named
+    known = sorted(
+        c.relative_to(CONFIGS).with_suffix("").as_posix() for c in CONFIGS.rglob("*.toml")
+    )
+    raise FileNotFoundError(f"config {str(name)!r} is neither a file nor one of {known}")

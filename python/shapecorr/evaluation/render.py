@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shapecorr.cache import write_atomic_bytes
+from shapecorr.runtime.atomic import write_atomic_bytes
 
 MISSING_COLOR = (160, 160, 160)
 # Plot axes from mesh axes for each "up" axis: proper rotations, so the view stays unmirrored.

@@ -1,0 +1,96 @@
+"""Precompute a whole dataset into a cache folder, in one process or in several: what
+``shapecorr precompute`` runs (:func:`precompute`).
+
+With the geometry vector selected, its eigenvalue range is fitted on the training shapes
+first (their spectra solved in parallel and kept), then every shape of this shard is
+precomputed; each worker process loads the dataset once (the synthetic one is generated)."""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from pathlib import Path
+
+from shapecorr.cache.format import PrecomputeConfig
+from shapecorr.cache.precompute import (
+    Report,
+    fit_gv_range,
+    keep_training_spectra,
+    precompute_dataset,
+    read_gv_range,
+    write_reference,
+)
+from shapecorr.data import datasets
+from shapecorr.runtime.parallel import map_in_processes
+
+
+@functools.lru_cache(maxsize=4)
+def _worker_dataset(name: str) -> datasets.Dataset:
+    """The dataset, loaded once per worker process."""
+    return datasets.by_name(name)
+
+
+def _keep_spectrum(args: tuple) -> None:
+    name, out, config, index, n_train = args
+    keep_training_spectra(_worker_dataset(name), out, config, (index, n_train))
+
+
+def _precompute_one(args: tuple) -> Report:
+    name, out, config, index, n_samples, threads, gv_range = args
+    dataset = _worker_dataset(name)
+    return precompute_dataset(
+        dataset, out, config, (index, n_samples), threads, progress=False, gv_range=gv_range
+    )
+
+
+def precompute(
+    dataset: str,
+    out: str | os.PathLike,
+    config: PrecomputeConfig,
+    *,
+    jobs: int = 1,
+    shard: tuple[int, int] = (0, 1),
+    threads: int | None = None,
+    gv_range_from: str | os.PathLike | None = None,
+) -> Report:
+    """Precompute ``dataset`` (a name of :func:`shapecorr.data.datasets.by_name` or a folder
+    of meshes) into the cache folder ``out`` with ``config``; return what was written,
+    reused and failed.
+
+    jobs: worker processes (1: this process); shard: (K, N), this machine's share, every Nth
+    shape from the Kth; threads: Rust threads per worker (default: the cores shared between
+    the workers); gv_range_from: a training cache whose geometry-vector range this cache
+    reuses (a test set precomputed apart from its training set). Raises KeyError,
+    FileNotFoundError or ValueError for an unknown dataset, a missing file, or settings
+    that another dataset's cache in ``out`` contradicts."""
+    start = time.perf_counter()
+    loaded = datasets.by_name(dataset)
+    out = Path(out)
+    gv_range = read_gv_range(gv_range_from, config) if gv_range_from else None
+    out.mkdir(parents=True, exist_ok=True)
+    write_reference(loaded, out)  # a folder of another dataset's cache stops here
+    k, n = shard
+    if jobs > 1 and threads is None:  # share the cores between the workers
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+    if "gv" in config.descriptors and gv_range is None:  # once, before the workers
+        if jobs > 1:
+            n_train = len(loaded.split("train"))
+            tasks = [(dataset, out, config, j, n_train) for j in range(n_train)]
+            map_in_processes(jobs, _keep_spectrum, tasks, "spectra (gv range)")
+        fit_gv_range(loaded, out, config)
+    if jobs <= 1:
+        reports = [precompute_dataset(loaded, out, config, (k, n), threads, gv_range=gv_range)]
+    else:
+        n_samples = len(loaded.samples)
+        tasks = [
+            (dataset, out, config, i, n_samples, threads, gv_range) for i in range(k, n_samples, n)
+        ]
+        reports = map_in_processes(jobs, _precompute_one, tasks, "precompute")
+    total = Report()
+    for r in reports:
+        total.written += r.written
+        total.skipped += r.skipped
+        total.failed.update(r.failed)
+    total.seconds = time.perf_counter() - start
+    return total
