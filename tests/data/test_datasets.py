@@ -11,6 +11,10 @@ from shapecorr.data import datasets
 
 ROOT = data_root()
 needs = pytest.mark.skipif(not (ROOT / "MPI-FAUST").is_dir(), reason=f"no benchmark data in {ROOT}")
+needs_5k = pytest.mark.skipif(
+    not ((ROOT / "MPI-FAUST").is_dir() and (ROOT / "FAUST_5k").is_dir()),
+    reason=f"no FAUST and FAUST_5k in {ROOT}",
+)
 
 
 @needs
@@ -39,7 +43,7 @@ def test_faust_random_is_the_seeded_draw_with_every_test_subject_seen_in_trainin
     assert [s.name for s in standard.split("test")] == [f"tr_reg_{i:03d}" for i in range(80, 100)]
 
 
-@needs
+@needs_5k
 def test_faust_5k_reference_is_the_faust_registration_its_labels_index():
     ds = datasets.faust_5k(ROOT / "FAUST_5k")
     v, f = ds.reference_arrays()
@@ -49,6 +53,7 @@ def test_faust_5k_reference_is_the_faust_registration_its_labels_index():
     np.testing.assert_array_equal(f, fr)
 
 
+@needs_5k
 def test_faust_5k_labels_land_on_the_same_body_points_as_the_registration():
     reg = datasets.faust(ROOT / "MPI-FAUST").samples[5]
     ds = datasets.faust_5k(ROOT / "FAUST_5k")

@@ -40,17 +40,16 @@ to 2.25 rad, while distances still agree to 1e-5.
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 import shapecorr_rs as sc
+from conftest import data_root
 
 lagrange = pytest.importorskip("lagrange")
 
-REPO = Path(__file__).resolve().parents[1]
+from pathlib import Path  # noqa: E402
+
 FAUST_REL = Path("MPI-FAUST") / "training" / "registrations" / "tr_reg_000.ply"
 RADIUS = 0.03  # of the geodesic diameter
 N_SOURCES = 30
@@ -66,13 +65,8 @@ DIST_REL_P99_MAX = 2e-2  # measured 2.7e-3
 PATTERN_MISMATCH_MAX = 0.02  # vertices only one side reports / common ones; measured 0.007
 
 
-def _data_root() -> Path:
-    env = os.environ.get("SHAPECORR_DATA")
-    return Path(env) if env else REPO.parent / "shared" / "data"
-
-
 def _smooth_mesh() -> tuple[sc.Mesh, str]:
-    path = _data_root() / FAUST_REL
+    path = data_root() / FAUST_REL
     if path.is_file():
         return sc.load_mesh(path), f"FAUST {path.name}"
     import trimesh
