@@ -51,22 +51,26 @@ class PatchOperator:
 
     def to_torch(self, device=None):
         """The same matrix as a ``torch.sparse_csr_tensor``, sharing memory on the CPU."""
-        t = csr_to_torch(self.matrix)
-        return t if device is None else t.to(device)
+        return csr_to_torch(self.matrix, device)
 
 
-def csr_to_torch(matrix: sp.csr_array):
-    """A scipy CSR matrix as a ``torch.sparse_csr_tensor`` over the same memory (CPU)."""
+def csr_to_torch(matrix: sp.csr_array, device=None):
+    """A scipy CSR matrix (float32 or float64 values) as a ``torch.sparse_csr_tensor`` with
+    int32 indices; on the CPU it shares the scipy arrays' memory where they are already
+    int32 and contiguous. The one conversion of the package (the network's patch operators
+    go through it too). Torch's invariant checks are skipped: the caller guarantees sorted,
+    in-range indices."""
     import warnings
 
     import torch
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta")
-        return torch.sparse_csr_tensor(
-            torch.from_numpy(matrix.indptr),
-            torch.from_numpy(matrix.indices),
-            torch.from_numpy(matrix.data),
+        t = torch.sparse_csr_tensor(
+            torch.from_numpy(np.ascontiguousarray(matrix.indptr, dtype=np.int32)),
+            torch.from_numpy(np.ascontiguousarray(matrix.indices, dtype=np.int32)),
+            torch.from_numpy(np.ascontiguousarray(matrix.data)),
             size=matrix.shape,
-            check_invariants=False,  # built sorted and in range by construction
+            check_invariants=False,
         )
+    return t if device is None else t.to(device)

@@ -44,6 +44,7 @@ import torch
 from torch import nn
 
 from shapecorr.nn.config import ALGORITHMS
+from shapecorr_rs.patch import csr_to_torch
 
 __all__ = [
     "CombinedGC",
@@ -119,18 +120,6 @@ def _sparse_csr(crow, col, values, size) -> torch.Tensor:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta")
         return torch.sparse_csr_tensor(crow, col, values, size=size, check_invariants=False)
-
-
-def _csr_to_torch(m: sp.csr_array, device=None) -> torch.Tensor:
-    """A scipy CSR matrix (int32 indices, float32 or float64) as a torch sparse CSR tensor; on
-    the CPU it shares the scipy arrays' memory."""
-    t = _sparse_csr(  # sorted and in range by construction
-        torch.from_numpy(np.ascontiguousarray(m.indptr, dtype=np.int32)),
-        torch.from_numpy(np.ascontiguousarray(m.indices, dtype=np.int32)),
-        torch.from_numpy(np.ascontiguousarray(m.data)),
-        m.shape,
-    )
-    return t if device is None else t.to(device)
 
 
 def _torch_to_csr(t: torch.Tensor) -> sp.csr_array:
@@ -467,7 +456,7 @@ class TorchPatchOperator:
             ),
             shape=m.shape,
         )
-        return cls(_csr_to_torch(m, device), None, n_rho, n_theta)
+        return cls(csr_to_torch(m, device), None, n_rho, n_theta)
 
     @classmethod
     def from_sample(cls, sample, device=None) -> TorchPatchOperator:
@@ -480,7 +469,7 @@ class TorchPatchOperator:
         """Mᵀ (V, V·Nρ·Nθ) sparse CSR on M's device, built from M on first use and kept."""
         if self._matrix_t is None:
             mt = _transpose_csr(_torch_to_csr(self.matrix))
-            self._matrix_t = _csr_to_torch(mt, self.device)
+            self._matrix_t = csr_to_torch(mt, self.device)
         return self._matrix_t
 
     @property
