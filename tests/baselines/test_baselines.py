@@ -1,31 +1,24 @@
-"""Baselines, experiments and the report end to end on a small synthetic cache (CPU)."""
+"""The baselines end to end on a small synthetic cache (CPU), without torch."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from conftest import precomputed_cache
 
-pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
-from shapecorr import cache  # noqa
-from shapecorr.baselines import forest  # noqa
-from shapecorr.baselines import runner as baselines  # noqa
-from shapecorr.data import datasets  # noqa
-from shapecorr.evaluation import (  # noqa
-    metrics,  # noqa
-    refine,
-    scoring,
-)
-from shapecorr.features import fmaps  # noqa
-from shapecorr.lab import (
-    experiments,  # noqa
-    report,  # noqa
-)
+from shapecorr import cache  # noqa: E402
+from shapecorr.baselines import forest  # noqa: E402
+from shapecorr.baselines import runner as baselines  # noqa: E402
+from shapecorr.data import datasets  # noqa: E402
+from shapecorr.evaluation import metrics, refine, scoring  # noqa: E402
+from shapecorr.features import fmaps  # noqa: E402
 
 N_VERTICES = 1000
 FMAP = fmaps.FmapConfig(k=20, zoomout_to=50, n_eigen=50)
@@ -118,3 +111,23 @@ def test_a_dataset_other_than_the_caches_is_refused(cache_dir):
     other = datasets.synthetic(n_shapes=6, n_test=2, n_vertices=1200, seed=5)
     with pytest.raises(ValueError, match="vertices"):
         baselines.fmap_predictions(cache_dir, FMAP, dataset=other)
+
+
+def test_shapecorr_baseline_forest_runs_without_torch(cache_dir, tmp_path):
+    # torch is an optional extra: the baselines and their command must not need it
+    code = (
+        "import sys\n"
+        "class NoTorch:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] == 'torch':\n"
+        "            raise ImportError('torch is not installed here')\n"
+        "sys.meta_path.insert(0, NoTorch())\n"
+        "from shapecorr.cli import main\n"
+        f"code = main(['baseline', 'forest', '--cache', {str(cache_dir)!r}, '--out', "
+        f"{str(tmp_path / 'forest')!r}, '--trees', '2', '--jobs', '1'])\n"
+        "assert 'torch' not in sys.modules\n"
+        "sys.exit(code)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / "forest" / "evaluation.json").is_file()
