@@ -233,6 +233,23 @@ def autocast(device: torch.device, precision: str):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """A model or checkpoint file written by :func:`train`, read without unpickling code
+    (``torch.load(weights_only=True)``: tensors, numbers, strings and containers only).
+    Anything else, a file of another program or version, a truncated file or one that
+    would run code, raises ValueError naming the file."""
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # UnpicklingError, a zip error, EOF: torch's error types vary
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"{path} is not a shapecorr model file ({first[:200]})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"{path} is not a shapecorr model (or from another version)")
+    return ckpt
+
+
 def _save_atomic(obj, path: Path) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
@@ -325,11 +342,7 @@ def train(
     check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
     last = run / "last.pt"
-    ckpt = (
-        torch.load(last, map_location="cpu", weights_only=False)
-        if resume and last.is_file()
-        else None
-    )
+    ckpt = load_checkpoint(last) if resume and last.is_file() else None
     if ckpt is not None and ckpt["epoch"] + 1 >= training.epochs:  # no shape need be loaded
         rows = _finished(ckpt, last, network, training, cache_dir, config_text)
         log(f"{run} has trained its {training.epochs} epochs already")
@@ -675,9 +688,7 @@ class TrainedModel:
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | None = None) -> TrainedModel:
         dev = resolve_device(device)
-        ckpt = torch.load(path, map_location=dev, weights_only=False)
-        if ckpt.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"{path} is not a shapecorr model (or from another version)")
+        ckpt = load_checkpoint(path, dev)
         _upgrade_header(ckpt)
         network = NetworkConfig(**ckpt["network"])
         model = build_model(network, ckpt["in_dim"], ckpt["n_classes"]).to(dev)
