@@ -34,12 +34,12 @@ fi
 
 status=0
 # 1. The CUDA tests (skipped on CPU machines) and the training tests beside them.
-python3 -m pytest -q -p no:cacheprovider tests/test_network.py tests/test_train.py \
+python3 -m pytest -q -p no:cacheprovider tests/nn/test_network.py tests/training/test_train.py \
     -k "cuda or bf16 or learns" 2>&1 | tee "$OUT/pytest.log" || status=1
 
 # 2. One full-model training step of FAUST's size (a synthetic figure: no benchmark data
 #    travels), float32 and bf16 on CUDA, the naive reference beside them.
-python3 benches/train_step.py --device "$DEVICE" --synthetic 6890 --bf16 --repeat 5 --ref-repeat 2 \
+python3 benches/timing/train_step.py --device "$DEVICE" --synthetic 6890 --bf16 --repeat 5 --ref-repeat 2 \
     --json "$OUT/train_step_cuda.json" 2>&1 | tee "$OUT/train_step_cuda.log" || status=1
 
 # 3. The README's main job on CUDA, float32 then bf16: seconds per epoch, test accuracy.

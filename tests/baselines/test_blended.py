@@ -96,7 +96,7 @@ def test_blended_map_of_a_shape_to_itself_is_the_identity(figure):
     "0.650 on the 2-vCPU AMD EPYC machine of 2026-12-14, where the rule picks the flip and "
     "this test fails, the failure mode that 8 of the 20 FAUST test shapes show); on the "
     "2-vCPU Intel Xeon machine of 2026-12-15 it picks the true family and the test passes. "
-    "No vote or distortion score separates the two families (benches/blended_families.py, "
+    "No vote or distortion score separates the two families (benches/analysis/blended_families.py, "
     "docs/baselines.md), so neither outcome is a fix or a regression",
 )
 def test_blended_map_survives_a_near_isometric_deformation(figure):

@@ -10,7 +10,7 @@ M_S-orthonormal and Φ_T (V_T, k_T),
     C = Φ_Sᵀ M_S Φ_T[p2p],   and back (C near orthogonal):
     p2p[s] = argmin_t ‖Φ_T[t] Cᵀ − Φ_S[s]‖.
 
-This is pyFM's ``FM_12`` with shape 1 = T and shape 2 = S (``benches/fmaps_peer.py`` runs
+This is pyFM's ``FM_12`` with shape 1 = T and shape 2 = S (``benches/timing/fmaps_peer.py`` runs
 both on the same pair). The point map from C is by default the papers' nearest-neighbour
 search of Φ_S against Φ_T Cᵀ (:func:`fmap_to_p2p`).
 

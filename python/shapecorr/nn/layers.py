@@ -16,7 +16,7 @@ max-pooling keeps the best rotation. Two exact evaluations are provided:
   does one complex (V, Nρ·in) @ (Nρ·in, out) product per frequency.
 
 ``"spectral"``, the default, was the faster at every FAUST layer size, forward + backward on 2
-idle CPU cores at a 1 % radius (``benches/train_step.py --layers``, 2026-12-15; spectral /
+idle CPU cores at a 1 % radius (``benches/timing/train_step.py --layers``, 2026-12-15; spectral /
 patch_fft / the direct rolled-filter reference): 795→32 0.34 / 9.4 / 7.2 s, 32→64
 0.34 / 0.67 / 0.64 s, 64→128 0.85 / 1.50 / 2.41 s. ``"patch_fft"`` needs no operator
 beyond the patch operator (the spectral one holds 71 MB on FAUST at a 1 % radius, 359 MB at
@@ -245,7 +245,7 @@ class SpectralPatchOperator:
     359 MB at 3 % (G = 2.64 M). The single (Nθ·V, V·Nρ·Nθ) matrix with 30 entries per
     triple that this replaced held 3.5 times as much, took 3–3.8 times as long to build, and
     its product was as fast at 1 % and 1.3–1.6 times slower at 3 %
-    (``benches/spectral_operator.py``, docs/training.md).
+    (``benches/timing/spectral_operator.py``, docs/training.md).
     """
 
     def __init__(

@@ -6,7 +6,7 @@ At epoch 54 of GCNN3 on TOSCA, 12 % of the softmax entries of a shape and 16 % o
 logits' gradient were subnormal. An x86 core computes with a subnormal operand or result
 in microcode, many times slower, so the classifier's backward products slowed the whole
 step: 15.3 s at that epoch against 4.2 s with subnormals flushed to zero (3.66x, 2 threads,
-``benches/denormals.py``). GCNN3's TOSCA epochs had grown from 120 s to 380 s over those 54
+``benches/timing/denormals.py``). GCNN3's TOSCA epochs had grown from 120 s to 380 s over those 54
 epochs; flushed, epochs 55-60 took 75-90 s (``docs/training.md``). On FAUST the softmax
 stays normal (epoch 8 of the input linear layer: 0.00003 % subnormal), and flushing made a
 step 1.11x faster (5.70 against 5.16 s), for reasons we did not look into. Flushing (the

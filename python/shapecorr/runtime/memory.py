@@ -11,6 +11,6 @@ def prefer_huge_pages(environ=os.environ) -> None:
 
     Without it every fresh 4 KiB page of a tensor of 2 MiB or more costs a page fault; with
     it a training step faults far less and runs faster at the same peak memory
-    (``benches/train_step.py --thp`` measures both). Torch reads the variable when it first
+    (``benches/timing/train_step.py --thp`` measures both). Torch reads the variable when it first
     allocates a large tensor, so the command line calls this before any command runs."""
     environ.setdefault("THP_MEM_ALLOC_ENABLE", "1")

@@ -1,7 +1,7 @@
 """Side-by-side timings of our Laplace–Beltrami spectrum and HKS against pyFM and a
 DiffusionNet-style computation, on one mesh, with a check that all compute the same thing.
 
-    python benches/spectral.py [--mesh PATH] [--k 300] [--n-times 101] [--repeats 3]
+    python benches/timing/spectral.py [--mesh PATH] [--k 300] [--n-times 101] [--repeats 3]
                                [--json OUT] [--skip-blas] [--skip-opinv]
 
 Three pipelines, each split into laplacian / eigen / hks and run interleaved (the order rotates
@@ -65,7 +65,9 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
-from common import (  # benches/common.py (the script folder is on sys.path)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
+from common import (
     load,
     machine_info,
     write_json,

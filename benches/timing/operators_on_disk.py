@@ -1,6 +1,6 @@
 """Training with the patch operators on disk against holding them all in memory.
 
-    python benches/operators_on_disk.py [--cache cache/faust_r3] [--train 20] [--test 2]
+    python benches/timing/operators_on_disk.py [--cache cache/faust_r3] [--train 20] [--test 2]
         [--config configs/full.toml] [--operator-memory GB] [--threads N] [--json OUT|-]
 
 ``shapecorr train --operators-on-disk`` keeps no patch matrix beyond ``--operator-memory``
@@ -25,9 +25,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-from common import machine_info, write_json  # benches/common.py
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
+from common import machine_info, write_json
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 CHILD = """
 import dataclasses, json, resource, sys, time, torch

@@ -1,6 +1,6 @@
 """One training step of a network config on a FAUST shape: ours against a naive torch reference.
 
-    python benches/train_step.py [--config configs/full.toml] [--cache FILE.npz]
+    python benches/timing/train_step.py [--config configs/full.toml] [--cache FILE.npz]
         [--device cpu|cuda] [--threads N] [--repeat N] [--ref-repeat N] [--vertices N]
         [--layers] [--bf16] [--json OUT|-]
 
@@ -50,13 +50,15 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 import torch.nn.functional as F
-from common import (  # benches/common.py (the script folder is on sys.path)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
+from common import (
     FAUST_REL,
     data_root,
     write_json,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 BLOCK_WIDTHS = {"gv": 150, "hks": 101, "wks": 100, "shot": 544}
 
 

@@ -10,17 +10,20 @@ baseline forest``) is trained on the training shapes' geometry vectors and score
 matches on the test shapes. The thesis's 150 splines over 300 eigenvalues run first, as the
 peer, and every other width is printed beside it with the ratio.
 
-    python benches/gv_width.py [--cache cache/tosca_mixed_7k] [--trees 8] [--json OUT]
+    python benches/analysis/gv_width.py [--cache cache/tosca_mixed_7k] [--trees 8] [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
 from common import machine_info, write_json
 
 from shapecorr import cache

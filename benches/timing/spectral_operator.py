@@ -3,7 +3,7 @@ on one shared index pattern, :class:`shapecorr.nn.layers.SpectralPatchOperator`)
 form it replaced (one sparse matrix of 30 entries per linked (v, ρ, u), the same numbers
 expanded; commit 4b7b32f and before), on the same patch operator in the same run.
 
-    python benches/spectral_operator.py [--mesh PATH] [--radius 0.01 0.03]
+    python benches/timing/spectral_operator.py [--mesh PATH] [--radius 0.01 0.03]
         [--channels 32 64 128] [--repeat 3] [--threads N] [--json OUT|-]
 
 For each patch radius (a fraction of the geodesic diameter; the thesis uses 1 %) the patch
@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 import torch
-from common import load, machine_info, write_json  # benches/common.py
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "python"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
+from common import load, machine_info, write_json
 
 from shapecorr.nn.layers import (  # noqa: E402
     SpectralPatchOperator,

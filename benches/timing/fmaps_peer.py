@@ -14,7 +14,8 @@ Two comparisons, each test shape S mapped into the reference T = tr_reg_000:
 
 Needs the FAUST precompute cache (``shapecorr precompute faust --out cache/faust``).
 
-    python benches/fmaps_peer.py [--cache cache/faust] [--shapes 5] [--json docs/fmaps_peer.json]
+    python benches/timing/fmaps_peer.py [--cache cache/faust] [--shapes 5]
+        [--json docs/benches/fmaps_peer.json]
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
 from common import machine_info, write_json
 
 import shapecorr_rs as sc

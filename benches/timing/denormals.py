@@ -1,6 +1,6 @@
 """One training step of a trained network, subnormal floats flushed to zero against not.
 
-    python benches/denormals.py --run RUN --sample FILE.npz [--threads N] [--repeat N]
+    python benches/timing/denormals.py --run RUN --sample FILE.npz [--threads N] [--repeat N]
         [--json OUT|-]
 
 ``RUN`` is a training run's folder (its ``last.pt``: the network, its weights and Adam's
@@ -29,7 +29,8 @@ import sys
 import time
 from pathlib import Path
 
-from common import machine_info, write_json  # benches/common.py (on sys.path)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
+from common import machine_info, write_json
 
 
 def run_side(args) -> dict:

@@ -18,16 +18,19 @@ of a class share one decimation). For each scale it prints:
 Eigenpairs (k = 300, as precompute) come from a cache's kept spectra where present
 (``CACHE/spectra``, the training shapes), else they are solved.
 
-    python benches/descriptor_pose.py [--json OUT]
+    python benches/analysis/descriptor_pose.py [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
 from common import machine_info, write_json
 
 from shapecorr import cache

@@ -1,6 +1,6 @@
 """Side-by-side timings of shapecorr_rs against peer libraries on one mesh.
 
-    python benches/peers.py [--mesh PATH] [--repeat N] [--peer-repeat N] [--json PATH|-]
+    python benches/timing/peers.py [--mesh PATH] [--repeat N] [--peer-repeat N] [--json PATH|-]
 
 Peers (all single-threaded; ours runs on every core, and once more with ``threads=1``):
 
@@ -27,10 +27,13 @@ import os
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-from common import (  # benches/common.py (the script folder is on sys.path)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
+from common import (
     load,
     machine_info,
     write_json,

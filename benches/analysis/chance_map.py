@@ -13,15 +13,18 @@ Each is averaged over the known labels of the cache's test shapes, per shape and
 the evaluation pools them. Useful where the methods are near the floor (an unseen class,
 ``t4.5-horses*``): it says how far above chance they are.
 
-    python benches/chance_map.py --cache cache/tosca_horses_7k_r2_toolbox [--json OUT]
+    python benches/analysis/chance_map.py --cache cache/tosca_horses_7k_r2_toolbox [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
 from common import machine_info, write_json
 
 from shapecorr.cache import CacheDir

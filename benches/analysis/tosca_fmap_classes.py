@@ -13,17 +13,20 @@ Errors are geodesic on the target (fast marching from the true points of 2000 ra
 drawn source vertices), divided by √area of the target, as in ``shapecorr evaluate``; exact
 matches are counted over every vertex with a known label.
 
-    python benches/tosca_fmap_classes.py [--cache cache/tosca_mixed] [--json OUT]
+    python benches/analysis/tosca_fmap_classes.py [--cache cache/tosca_mixed] [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
 from common import machine_info, write_json
 
 import shapecorr_rs as sc

@@ -1,8 +1,8 @@
 """Blended intrinsic maps: how each family of candidate maps scores, beside its true error.
 
-    python benches/blended_families.py [--cache cache/faust] [--shapes tr_reg_001,tr_reg_044]
-        [--split train] [--families 4]
-    python benches/blended_families.py --figure      # the test's bent synthetic figure
+    python benches/analysis/blended_families.py [--cache cache/faust]
+        [--shapes tr_reg_001,tr_reg_044] [--split train] [--families 4]
+    python benches/analysis/blended_families.py --figure      # the test's bent synthetic figure
 
 For each source shape, the families of candidate maps into the cache's reference come from
 :func:`shapecorr.baselines.blended.candidate_families`, as the baseline builds them; for each of the
@@ -41,6 +41,10 @@ def family_scores(source, target, distances, truth, config: blended.BlendedConfi
     out = []
     for coverage, maps in blended.candidate_families(source, target, distances, config):
         b = blended.blend(maps, distances)
+        # The confidence of the map whose image the blend took, at each source vertex (what
+        # the baseline's selection sums; written here from CandidateMaps' public fields).
+        pick = np.argmax(maps.images == b[None, :], axis=0)
+        confidence = maps.confidence[pick, np.arange(len(b))]
         bs = b[source.samples]
         d_sv = np.asarray(distances[bs][:, b], dtype=np.float64) / target.scale
         gap = np.abs(d_src - d_sv)
@@ -49,9 +53,7 @@ def family_scores(source, target, distances, truth, config: blended.BlendedConfi
             {
                 "maps": len(maps.images),
                 "coverage": coverage,
-                "blend_confidence": float(
-                    blended._blended_confidence(maps, b) @ source.vertex_area
-                ),
+                "blend_confidence": float(confidence @ source.vertex_area),
                 "vote": float(maps.votes.max()),
                 "distortion_samples": float(np.abs(d_ss - d_sv[:, source.samples]).mean()),
                 "distortion_vertices": float(gap.mean()),
