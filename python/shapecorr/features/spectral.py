@@ -88,8 +88,7 @@ def laplace_beltrami(
     until ARPACK converges; raises :class:`SpectrumError` naming the mesh size otherwise.
     BLAS runs on ``blas_threads`` threads (None: the library's default) while ARPACK works:
     its small dense products gain little from threads, and spinning BLAS threads on busy
-    cores made it 5× slower (a 3000-vertex mesh, k = 300: 1.0 s on one thread, 5.1 s on two
-    while another process used a core).
+    cores make it several times slower (docs/spectral.md, "BLAS threads"; docs/precompute.md).
     """
     if blas_threads is None:
         return _laplace_beltrami(mesh, k, mass, shifts)
@@ -108,8 +107,9 @@ def _laplace_beltrami(mesh, k: int, mass: str, shifts) -> Spectrum:
     scale = float(stiffness.diagonal().mean() / m.mean())
     last = None
     v0 = np.random.default_rng(0).uniform(0.5, 1.5, size=n)
-    # Fewer Lanczos vectors than ARPACK's 2k + 1 for large k: on FAUST (k = 300) 375 vectors
-    # take 1.4 s instead of 2.5 s for the same eigenvalues (to 1e-14).
+    # Fewer Lanczos vectors than ARPACK's 2k + 1 for large k: on FAUST (k = 300) faster for the
+    # same eigenvalues (benches/timing/spectral.py; docs/spectral.md, "Is scipy's shift-invert
+    # path slow?").
     ncv = min(n - 1, k + max(k // 4, min(k + 1, 80)))
     for shift in shifts:
         try:

@@ -110,8 +110,8 @@ class NetworkConfig:
     dropout: drop probability σ before each GC layer (0.5, thesis §2.2.3).
     head_dropout: drop probability on the classifier's input (every part of the concatenation,
         or the last GC output without it), or 0 for none (the thesis: none; its dropout
-        precedes the GC layers only). Ours, against the complete model's overfitting on FAUST
-        (91 % training against 55 % test accuracy after 18 epochs, ``docs/training.md``).
+        precedes the GC layers only). Ours, tried against the complete model's gap between
+        training and test accuracy on FAUST (``t4.1-full-head-dropout`` in docs/results.md).
     concat: concatenate the input and every GC output before the classifier (thesis §3.2).
     input_linear: width of a linear layer (+ ReLU) between the input and the first GC layer, or
         None. The concatenation still takes the raw input.
@@ -129,8 +129,8 @@ class NetworkConfig:
         saved with the model, :meth:`CorrespondenceNet.set_input_statistics`); ``"none"``
         feeds the cached descriptors as they are (models trained before this field existed).
         The thesis does not say; the blocks differ in scale by two orders of magnitude
-        (FAUST: HKS std 2.3, SHOT 0.04), and standardising took the full model from 3.2 % to
-        35.4 % test accuracy after one FAUST epoch (``docs/training.md``).
+        (FAUST: HKS std 2.3, SHOT 0.04), and on raw inputs the full model learns far more
+        slowly (docs/training.md, "Input standardisation").
     gc_algorithm: how GC layers are evaluated (:class:`shapecorr.nn.layers.GeodesicConv`).
     """
 

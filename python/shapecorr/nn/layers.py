@@ -15,22 +15,19 @@ max-pooling keeps the best rotation. Two exact evaluations are provided:
 - ``"patch_fft"`` forms the patches with the sparse patch operator, takes their FFT along θ and
   does one complex (V, Nρ·in) @ (Nρ·in, out) product per frequency.
 
-``"spectral"``, the default, was the faster at every FAUST layer size, forward + backward on 2
-idle CPU cores at a 1 % radius (``benches/timing/train_step.py --layers``, 2026-12-15; spectral /
-patch_fft / the direct rolled-filter reference): 795→32 0.34 / 9.4 / 7.2 s, 32→64
-0.34 / 0.67 / 0.64 s, 64→128 0.85 / 1.50 / 2.41 s. ``"patch_fft"`` needs no operator
-beyond the patch operator (the spectral one holds 71 MB on FAUST at a 1 % radius, 359 MB at
-3 %, built in 0.25–0.7 and 1.3 s), so it is kept for memory-bound cases and as a
-cross-check.
+``"spectral"``, the default, is the faster at every FAUST layer size, forward + backward, and by
+far for the 795-d input layer (``benches/timing/train_step.py --layers`` times both beside a
+direct rolled-filter reference; docs/training.md, "Measured"). ``"patch_fft"`` needs no
+operator beyond the patch operator (the spectral one holds 71 MB on FAUST at a 1 % radius,
+359 MB at 3 %), so it is kept for memory-bound cases and as a cross-check.
 
 The sparse products go through :func:`sparse_matmul`, whose backward uses a transpose
 precomputed once per shape rather than torch's generic sparse autograd, and which runs
 unchanged on CPU and CUDA (the spectral operator's products, :func:`spectral_matmul`, do the
-same with their own transposes). On the spectral operator's earlier single-matrix form the
-backward took 0.11 s against 0.87 s for a COO tensor's generic one and 1.7 s for a CSR's (32
-channels); on the patch operator the
-gain is about 2× at 32–64 channels, and for very wide inputs (795) the generic COO backward,
-which streams through the gradient, is the faster: another reason not to form wide patches.
+same with their own transposes). At 32–64 channels that backward is faster than torch's
+generic COO or CSR one; for very wide inputs (795) the generic COO backward, which streams
+through the gradient, is the faster: another reason not to form wide patches
+(``benches/timing/train_step.py --layers`` times ours against the generic autograd).
 """
 
 from __future__ import annotations
@@ -74,8 +71,8 @@ def _addmm_target(*shape: int, like: torch.Tensor) -> torch.Tensor:
 
 def _spmm(matrix: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """matrix (N, K) sparse CSR @ x (K, C) dense. ``addmm`` into an uninitialised tensor with
-    β = 0 skips the zero-fill and the copy that ``torch.sparse.mm`` adds on the CPU: 10–30 %
-    of the product at FAUST sizes."""
+    β = 0 skips the zero-fill and the copy that ``torch.sparse.mm`` adds on the CPU, a
+    noticeable share of the product at FAUST sizes."""
     return torch.addmm(_addmm_target(matrix.shape[0], x.shape[1], like=x), matrix, x, beta=0)
 
 
@@ -243,9 +240,9 @@ class SpectralPatchOperator:
     operator costs 16·(nnz of the patch operator)·C, and the matrices hold
     G·(2·4 + 2·Nθ·4) bytes (float32): 74 MB on FAUST at a 1 % radius (G = 545 k),
     359 MB at 3 % (G = 2.64 M). The single (Nθ·V, V·Nρ·Nθ) matrix with 30 entries per
-    triple that this replaced held 3.5 times as much, took 3–3.8 times as long to build, and
-    its product was as fast at 1 % and 1.3–1.6 times slower at 3 %
-    (``benches/timing/spectral_operator.py``, docs/training.md).
+    triple that this replaced held several times as much, was slower to build, and its
+    product was no faster at 1 % and slower at 3 % (``benches/timing/spectral_operator.py``
+    builds and times both; its results are in docs/training.md).
     """
 
     def __init__(
@@ -283,8 +280,8 @@ class SpectralPatchOperator:
         cls, m: sp.csr_array, n_rho: int, n_theta: int, device=None
     ) -> SpectralPatchOperator:
         """Build from the (V·Nρ·Nθ, V) patch matrix (row ``v*Nρ*Nθ + ρ*Nθ + θ``) on the host,
-        then move to ``device``. FAUST on 2 idle CPU cores: 0.25 s at a 1 % radius, 1.3 s at
-        3 %."""
+        then move to ``device``. A fraction of a training step on FAUST; the build time is
+        measured by ``benches/timing/spectral_operator.py`` (docs/training.md)."""
         n_vertices = m.shape[1]
         V, R, T = n_vertices, n_rho, n_theta
         m = sp.csr_array(m)
@@ -411,7 +408,7 @@ class TorchPatchOperator:
         which saves the operator's size again on every shape: 18 MB on FAUST at 1 %, 74 MB at
         3 %).
     The spectral form used by ``GeodesicConv(algorithm="spectral")`` is built on first use and
-    kept (:meth:`spectral`; 74 MB and 0.25 s on FAUST at 1 %); :meth:`release_spectral` drops
+    kept (:meth:`spectral`; 74 MB on FAUST at 1 %); :meth:`release_spectral` drops
     it, e.g. when a trainer cannot hold it for every training shape.
     """
 

@@ -2,16 +2,14 @@
 
 A classifier over thousands of reference vertices grows confident as it trains, and the
 softmax of most wrong vertices falls below float32's smallest normal number (1.18e-38).
-At epoch 54 of GCNN3 on TOSCA, 12 % of the softmax entries of a shape and 16 % of the
-logits' gradient were subnormal. An x86 core computes with a subnormal operand or result
-in microcode, many times slower, so the classifier's backward products slowed the whole
-step: 15.3 s at that epoch against 4.2 s with subnormals flushed to zero (3.66x, 2 threads,
-``benches/timing/denormals.py``). GCNN3's TOSCA epochs had grown from 120 s to 380 s over those 54
-epochs; flushed, epochs 55-60 took 75-90 s (``docs/training.md``). On FAUST the softmax
-stays normal (epoch 8 of the input linear layer: 0.00003 % subnormal), and flushing made a
-step 1.11x faster (5.70 against 5.16 s), for reasons we did not look into. Flushing (the
-CPU's FTZ and DAZ modes, :func:`torch.set_flush_denormal`) changes no value of magnitude
-1.18e-38 or more.
+A late-epoch GCNN3 on TOSCA had a large share of its softmax entries and of the logits'
+gradient subnormal. An x86 core computes with a subnormal operand or result in microcode,
+many times slower, so the classifier's backward products slowed the whole step several
+times over, and its epochs with it; a less confident softmax (the FAUST networks) stays
+normal and gains little. ``benches/timing/denormals.py`` measures a run's step both ways
+from its checkpoint; the results are in docs/training.md ("Subnormal floats flushed to
+zero"). Flushing (the CPU's FTZ and DAZ modes, :func:`torch.set_flush_denormal`) changes no
+value of magnitude 1.18e-38 or more.
 
 The mode is per thread, and a thread starts with the mode of the thread that created it.
 Torch's worker threads that started before the mode was set keep computing with subnormals
@@ -76,7 +74,7 @@ def flushed() -> bool:
 
     A probe: an element-wise product and a matrix product over enough entries for torch to
     share them among its threads, whose exact results (1e-40) are subnormal; all come out
-    zero only where every thread that took part flushes. About 0.1 s on 2 cores."""
+    zero only where every thread that took part flushes. Cheap beside a training step."""
     x = torch.full((1 << 22,), 1e-20, dtype=torch.float32)
     a = torch.full((512, 64), 1e-20, dtype=torch.float32)
     return not (bool(torch.count_nonzero(x * x)) or bool(torch.count_nonzero(a @ a.T)))

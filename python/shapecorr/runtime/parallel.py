@@ -36,8 +36,9 @@ def map_in_processes(jobs: int, fn, tasks: list, desc: str) -> list:
     """``[fn(t) for t in tasks]`` in ``jobs`` worker processes, one task each, with one
     progress bar. The workers are spawned (a fork of a process whose Rust thread pool is
     running deadlocks) with one BLAS thread each unless the user chose otherwise: several
-    processes with spinning multi-threaded BLAS on the same cores run the eigensolver 5×
-    slower. ``fn`` must be importable (a module-level function)."""
+    processes with spinning multi-threaded BLAS on the same cores run the eigensolver
+    several times slower (docs/precompute.md, docs/spectral.md). ``fn`` must be importable
+    (a module-level function)."""
     with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         with one_blas_thread_for_children():
             # a spawning pool starts its workers as tasks are submitted, so all start here

@@ -12,10 +12,10 @@ from pathlib import Path
 
 def machine() -> dict:
     """CPU model, cores, GPU (when torch sees one), Python, and torch's huge-page switch for
-    CPU tensors (``THP_MEM_ALLOC_ENABLE``, which made a CPU training step up to 1.5x faster
-    in ``benches/timing/train_step.py --thp``; None when unset) and whether torch's CPU threads
-    flush subnormal floats to zero (:mod:`shapecorr.runtime.denormals`). Both are the calling
-    process's, which may have trained only the last epochs of a record, or none."""
+    CPU tensors (``THP_MEM_ALLOC_ENABLE``, which makes a CPU training step faster, as
+    ``benches/timing/train_step.py --thp`` measures; None when unset) and whether torch's CPU
+    threads flush subnormal floats to zero (:mod:`shapecorr.runtime.denormals`). Both are the
+    calling process's, which may have trained only the last epochs of a record, or none."""
     info = {
         "cores": os.cpu_count(),
         "python": platform.python_version(),

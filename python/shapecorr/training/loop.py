@@ -149,8 +149,9 @@ def _common_meta(metas: list[tuple[Path, dict]]) -> dict:
 class OperatorBudget:
     """Keeps the spectral forms of the patch operators (built on first use; 74 MB for a
     FAUST shape at a 1 % radius, 359 MB at 3 %) of as many shapes as fit in ``max_bytes``;
-    the others are released after each use and rebuilt when next needed (0.25 and 1.3 s for
-    FAUST on 2 idle cores). 80 FAUST shapes hold 5.9 GB at 1 %, 29 GB at 3 %.
+    the others are released after each use and rebuilt when next needed (the rebuild time is
+    measured by ``benches/timing/spectral_operator.py``, docs/training.md). 80 FAUST shapes
+    hold 5.9 GB at 1 %, 29 GB at 3 %.
 
     A shape whose operator is on disk (:attr:`Shape.source`) keeps its patch matrix only
     along with a kept spectral form, and the matrix counts against ``max_bytes`` too; the
