@@ -78,7 +78,7 @@ def _print(name: str, rows, n: int) -> None:
 
 
 def _figure(n: int) -> None:
-    """The bent, rotated, scaled figure of tests/test_blended.py onto itself."""
+    """The bent, rotated, scaled figure of tests/baselines/test_blended.py onto itself."""
     v, f = datasets.synthetic(n_shapes=1, n_test=0, n_vertices=1000, seed=5).samples[0].arrays()
     distances = sc.Mesh(v, f).geodesic_distances(threads=1)
     bend = 0.05 * np.stack([np.sin(3 * v[:, 2]), np.cos(2 * v[:, 2] + v[:, 0]), 0 * v[:, 0]], 1)

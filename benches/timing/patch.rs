@@ -1,7 +1,7 @@
 //! Criterion benchmarks of the geometry core on FAUST `tr_reg_000` (synthetic fallback):
 //! fast-marching graph, local geodesic disks at 1/3/5 % of the geodesic diameter, the soft and
 //! barycentric patch operators at 1 % and SHOT-544. The Python peers (tvb-gdist, lagrange DGPC,
-//! potpourri3d) are timed on the same mesh by `benches/peers.py`.
+//! potpourri3d) are timed on the same mesh by `benches/timing/peers.py`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use shapecorr_rs::diameter::geodesic_diameter;

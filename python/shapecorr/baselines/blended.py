@@ -15,7 +15,7 @@ to be labelled) and a target T (the reference):
    because they need nothing beyond the cotangent Laplacian the Rust core already builds,
    give one coordinate per vertex (the mid-edge map lives on edge midpoints and has to be
    interpolated back), and are conformal to within a few degrees on smooth meshes away
-   from the puncture (``tests/test_blended.py``).
+   from the puncture (``tests/baselines/test_blended.py``).
 2. **Samples** (:func:`shape_samples`): local maxima of the average geodesic distance
    (AGD, the extremities: hands, feet, head), then farthest-point samples by geodesic
    distance from them, as in the paper.
