@@ -230,7 +230,15 @@ def experiment_command(ns: argparse.Namespace) -> int:
 def report_command(ns: argparse.Namespace) -> int:
     from shapecorr.lab import report
 
-    report.write(ns.results, ns.out)
+    if ns.check:
+        stale = report.check(ns.results, ns.out, ns.readme)
+        if stale:
+            print(
+                "shapecorr report --check: out of date, run `shapecorr report`: " + "; ".join(stale)
+            )
+            return 1
+        return 0
+    report.write(ns.results, ns.out, ns.readme)
     out = ns.out or Path(ns.results).parent / "results.md"
     print(f"report: {out}")
     return 0
@@ -365,7 +373,9 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     x = commands.add_parser("experiment", help="run a thesis experiment (or a whole table)")
-    x.add_argument("id", help="an experiment id (t4.1-full, …), a table (4.1 … 4.5, remesh), all")
+    x.add_argument(
+        "id", help="an experiment id (t4.1-full, …), a table (4.1 … 4.5, remesh, synthetic), all"
+    )
     x.add_argument("--epochs", type=int, default=None, help="train this many epochs (shortened)")
     x.add_argument("--results", default="docs/results", help="where the records go")
     x.add_argument("--list", action="store_true", help="print the commands, run nothing")
@@ -376,8 +386,19 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     r = commands.add_parser("report", help="collect the recorded experiments into a report")
-    r.add_argument("--results", default="docs/results")
+    r.add_argument("--results", default="docs/results", help="the records (default docs/results)")
     r.add_argument("--out", default=None, help="default: RESULTS/../results.md")
+    r.add_argument(
+        "--readme",
+        default="README.md",
+        help="rewrite its block between <!-- report:headline --> and <!-- /report:headline -->"
+        " (default README.md; left alone without the markers)",
+    )
+    r.add_argument(
+        "--check",
+        action="store_true",
+        help="write nothing; exit 1 naming what would change (for CI)",
+    )
 
     m = commands.add_parser("match", help="correspondence between two meshes with a model")
     m.add_argument("a", help="mesh file A (PLY, OFF, OBJ)")

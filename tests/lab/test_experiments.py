@@ -120,7 +120,7 @@ def test_a_repeated_row_records_the_mean_of_its_runs(cache_dir, tmp_path, monkey
         "forest",
         17.29,
         dataset="tosca_mixed_7k",
-        options=("--trees", "2", "--jobs", "1"),
+        options={"trees": 2, "jobs": 1},
         test_sets=2,
         repeats=2,
     )

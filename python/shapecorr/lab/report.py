@@ -9,44 +9,16 @@ each table as a PNG; Table 4.4 from the complete model's per-epoch log.
 
 from __future__ import annotations
 
-import json
+import difflib
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 from shapecorr.evaluation import metrics
 from shapecorr.lab import experiments
+from shapecorr.lab.records import Record, Records, Result, fill, load_result, read_notes
 from shapecorr.runtime import atomic
 
-
-@dataclass(frozen=True)
-class Result:
-    """What the report needs of a recorded run."""
-
-    accuracy: float  # exact matches, %
-    within_005: float  # % within 0.05 √area
-    mean_error: float  # ÷ √area
-    evaluation: metrics.Evaluation
-    run: dict
-    spectral_scale: str  # of the scored cache; records before format 4 are all "diameter"
-    protocol: dict | None = None  # a repeated row's runs (see _combine); accuracy: their mean
-
-
-def load_result(folder: Path) -> Result | None:
-    """The record in ``folder`` (``evaluation.json``, and ``run.json`` where there is one),
-    or None where the experiment has not been recorded."""
-    path = folder / "evaluation.json"
-    if not path.is_file():
-        return None
-    scored = json.loads(path.read_text())
-    ev = metrics.Evaluation.from_json(json.dumps(scored["sqrt_area"]))
-    run_json = folder / "run.json"
-    record = json.loads(run_json.read_text()) if run_json.is_file() else {}
-    within = ev.within(0.05)
-    scale = scored.get("spectral_scale", "diameter")
-    protocol = scored.get("protocol")
-    accuracy = protocol["mean_accuracy"] if protocol else ev.pooled_accuracy
-    return Result(100 * accuracy, 100 * within, ev.pooled_mean_error, ev, record, scale, protocol)
+__all__ = ["Record", "Records", "Result", "check", "headline", "load_result", "render", "write"]
 
 
 def _row_status(exp: experiments.Experiment, r: Result | None, link: str) -> str:
@@ -89,9 +61,11 @@ def _row_status(exp: experiments.Experiment, r: Result | None, link: str) -> str
 ABLATION_TABLES = ("4.2", "4.3")
 
 
-def _complete_model_log(results: Path, exp_id: str = "t4.1-full") -> list[dict] | None:
+def _complete_model_log(results: Path, exp_id: str | None = None) -> list[dict] | None:
     """A recorded complete model's per-epoch metrics (``RESULTS/ID/metrics.csv``; by default
-    t4.1-full's, the thesis's setting), or None when it has not been recorded."""
+    that of the experiment Table 4.4 is read off, t4.1-full, the thesis's setting), or None
+    when it has not been recorded."""
+    exp_id = exp_id or experiments.TABLE_SPECS["4.4"].log_of
     path = results / exp_id / "metrics.csv"
     return experiments.metrics_log(path) if path.is_file() else None
 
@@ -128,11 +102,22 @@ def _fmt(x: float | None, digits: int = 2) -> str:
     return "–" if x is None else f"{x:.{digits}f}"
 
 
-def write(results: str | os.PathLike = "docs/results", out: str | os.PathLike | None = None) -> str:
-    """``docs/results.md``: for each table, the thesis's number beside ours, how each run
-    was made, and the Princeton curves of the recorded runs."""
+def _records(results: Path) -> Records:
+    return Records(results, {e.id: e.thesis for e in experiments.EXPERIMENTS})
+
+
+def render(
+    results: str | os.PathLike = "docs/results",
+    out: str | os.PathLike | None = None,
+    plots: bool = True,
+) -> str:
+    """The text of ``docs/results.md`` (``out``; links are relative to it): for each table,
+    the thesis's number beside ours, how each run was made, the notes of the recorded runs
+    (``RESULTS/ID/notes.md``, placeholders filled, :mod:`shapecorr.lab.records`) and, with
+    ``plots``, the Princeton curves of the recorded runs (written as ``RESULTS/table_*.png``)."""
     results = Path(results)
     out = Path(out or results.parent / "results.md")
+    records = _records(results)
     lines = [
         "# Results beside the thesis",
         "",
@@ -144,11 +129,12 @@ def write(results: str | os.PathLike = "docs/results", out: str | os.PathLike | 
         "(Princeton protocol).",
         "",
     ]
-    complete_log = _complete_model_log(results)
-    for table, title in experiments.TABLES.items():
+    for table, spec in experiments.TABLE_SPECS.items():
+        title = spec.title
         lines += [f"## {title}", ""]
-        if table == "4.4":
-            lines += _training_length(complete_log)
+        if spec.log_of:
+            intro = fill(spec.intro, records, f"table {table}") if spec.intro else ""
+            lines += _training_length(intro, _complete_model_log(results, spec.log_of), spec.log_of)
             continue
         lines += [
             "| Row | Thesis (%) | Ours (%) | Ours − thesis | ≤ 0.05 √area (%) | Mean error | Run |",
@@ -169,8 +155,9 @@ def write(results: str | os.PathLike = "docs/results", out: str | os.PathLike | 
                 f"{_fmt(None if r is None else r.within_005, 1)} | "
                 f"{_fmt(None if r is None else r.mean_error, 3)} | {_row_status(exp, r, link)} |"
             )
-            if exp.why and r is not None:
-                whys.append(f"- {exp.row}: {exp.why}")
+            notes = read_notes(results / exp.id, records) if r is not None else ""
+            if notes:
+                whys.append(f"- {exp.row}: {notes}")
             same = _complete_model_at_same_epochs(exp, r, results)
             if same:
                 whys.append(f"- {exp.row}: {same}")
@@ -181,7 +168,8 @@ def write(results: str | os.PathLike = "docs/results", out: str | os.PathLike | 
             lines += [*whys, ""]
         if curves:
             png = results / f"table_{table}_curves.png"
-            metrics.plot_curves(curves, png, title=title)
+            if plots:
+                metrics.plot_curves(curves, png, title=title)
             rel = Path(os.path.relpath(png, out.parent)).as_posix()
             lines += [f"![{title}]({rel})", ""]
     lines += [
@@ -197,27 +185,119 @@ def write(results: str | os.PathLike = "docs/results", out: str | os.PathLike | 
         "them; `shapecorr precompute --spectral-scale diameter` gives their inputs.",
         "",
     ]
-    text = "\n".join(lines)
+    return "\n".join(lines)
+
+
+#: The markers of the generated block in the README (:func:`headline`).
+HEADLINE_BEGIN, HEADLINE_END = "<!-- report:headline -->", "<!-- /report:headline -->"
+
+
+def headline(results: str | os.PathLike = "docs/results", base: str | os.PathLike = ".") -> str:
+    """The README's headline table: the thesis, its peers and ours on FAUST, one row per
+    ``[[headline]]`` of ``tables.toml`` (:data:`shapecorr.lab.experiments.HEADLINE`), the
+    epochs each run had stated; links are relative to ``base`` (the README's folder)."""
+    results = Path(results)
+    by_id = {e.id: e for e in experiments.EXPERIMENTS}
+    lines = [
+        "| Method (FAUST, 20 test shapes) | Thesis (%) | Ours (%) | Trained | Record |",
+        "|---|---|---|---|---|",
+    ]
+    for h in experiments.HEADLINE:
+        exp = by_id[h.id]
+        thesis = exp.thesis if exp.thesis is not None else by_id[h.thesis_of].thesis
+        folder = results / (exp.same_as or exp.id)
+        r = load_result(folder)
+        if r is None:
+            ours, trained, record = "–", "–", f"not run yet: `shapecorr experiment {exp.id}`"
+        else:
+            ours = f"{r.accuracy:.2f}"
+            runs = r.run.get("epochs_run")
+            trained = "–" if runs is None else f"{runs} of {r.run['epochs_configured']} epochs"
+            link = Path(os.path.relpath(folder / "run.json", Path(base))).as_posix()
+            record = f"[{exp.id}]({link})"
+        lines.append(f"| {h.label} | {_fmt(thesis)} | {ours} | {trained} | {record} |")
+    return "\n".join(lines) + "\n"
+
+
+def with_headline(readme: str, block: str) -> str | None:
+    """``readme``'s text with the block between :data:`HEADLINE_BEGIN` and
+    :data:`HEADLINE_END` replaced by ``block``; None where it has no such markers."""
+    begin, end = readme.find(HEADLINE_BEGIN), readme.find(HEADLINE_END)
+    if begin < 0 or end < begin:
+        return None
+    return readme[: begin + len(HEADLINE_BEGIN)] + "\n" + block + readme[end:]
+
+
+def _outputs(results, out, readme) -> dict[Path, str]:
+    """What the report writes: ``out`` and, where it has the markers, ``readme``."""
+    results = Path(results)
+    out = Path(out or results.parent / "results.md")
+    texts = {out: render(results, out, plots=False)}
+    readme = Path(readme) if readme is not None else None
+    if readme is not None and readme.is_file():
+        new = with_headline(readme.read_text(), headline(results, readme.parent))
+        if new is not None:
+            texts[readme] = new
+    return texts
+
+
+def write(
+    results: str | os.PathLike = "docs/results",
+    out: str | os.PathLike | None = None,
+    readme: str | os.PathLike | None = None,
+    plots: bool = True,
+) -> str:
+    """Write ``docs/results.md`` (:func:`render`; with ``plots``, the table curves too) and,
+    where ``readme`` has the headline markers, its headline block (:func:`headline`).
+    Returns the text of results.md."""
+    results = Path(results)
+    out = Path(out or results.parent / "results.md")
+    text = render(results, out, plots=plots)
     atomic.write_atomic_bytes(out, text.encode())
+    for path, new in _outputs(results, out, readme).items():
+        if path != out and path.read_text() != new:
+            atomic.write_atomic_bytes(path, new.encode())
     return text
 
 
-def _training_length(rows: list[dict] | None) -> list[str]:
+def check(
+    results: str | os.PathLike = "docs/results",
+    out: str | os.PathLike | None = None,
+    readme: str | os.PathLike | None = None,
+) -> list[str]:
+    """What :func:`write` would change, one line per file (``docs/results.md: 3 lines
+    differ, the first at line 12``); empty when every document is up to date. Writes
+    nothing, plots included."""
+    problems = []
+    for path, new in _outputs(results, out, readme).items():
+        old = path.read_text() if path.is_file() else ""
+        if old == new:
+            continue
+        a, b = old.splitlines(), new.splitlines()
+        changed = [
+            (i1, max(i2 - i1, j2 - j1))
+            for tag, i1, i2, j1, j2 in difflib.SequenceMatcher(None, a, b).get_opcodes()
+            if tag != "equal"
+        ]
+        n = sum(k for _, k in changed)
+        first = changed[0][0] + 1 if changed else 1
+        what = (
+            "the headline block" if path != Path(out or Path(results).parent / "results.md") else ""
+        )
+        problems.append(
+            f"{path.as_posix()}{' (' + what + ')' if what else ''}: "
+            f"{n or 'the line endings of'} line{'s' if n != 1 else ''} differ"
+            f"{'' if not n else f', the first at line {first}'}"
+        )
+    return problems
+
+
+def _training_length(intro: str, rows: list[dict] | None, exp_id: str) -> list[str]:
     """Table 4.4 from the full model's per-epoch log (:func:`_complete_model_log`): accuracy
-    and time against epochs."""
-    lines = [
-        "The thesis varies its 'test epochs' × 'training epochs' (50 or 100 each) on a K80: "
-        "50 × 50 69.50 % (6 h), 50 × 100 73.61 % (10 h; its text says 72.66 %), 100 × 50 "
-        "71.45 % (11 h), 100 × 100 73.14 % (20 h). The thesis defines a training epoch as "
-        "'the number of times between the two test phases'; if that counts one-shape steps, "
-        "as the loop of Masci et al.'s tutorial code does, 50 × 50 is 2,500 steps (31 of our "
-        "80-shape epochs) and 100 × 100 is 10,000 (125); that is our reading, not the "
-        "thesis's words. Ours: the full model's test accuracy after each epoch (80 steps) and "
-        "the training time so far, from its `metrics.csv`:",
-        "",
-    ]
+    and time against epochs, below ``intro``."""
+    lines = [intro, ""] if intro else []
     if rows is None:
-        return lines + ["Not run yet: `shapecorr experiment t4.1-full`.", ""]
+        return lines + [f"Not run yet: `shapecorr experiment {exp_id}`.", ""]
     lines += ["| Epoch | Learning rate | Test accuracy (%) | Wall time (h) |", "|---|---|---|---|"]
     total = 0.0
     for r in rows:

@@ -297,6 +297,16 @@ def load_config(path: str | Path) -> tuple[NetworkConfig, TrainConfig]:
 #: The shipped configs, in the wheel (the checkout's ``configs/`` links here).
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
+#: The folder under :data:`CONFIGS` that holds experiments (:mod:`shapecorr.lab.experiments`),
+#: not network configs.
+EXPERIMENTS_FOLDER = "experiments"
+
+
+def config_names() -> list[str]:
+    """The shipped network configs by name (``full``, ``thesis/full``), experiments left out."""
+    names = (c.relative_to(CONFIGS) for c in CONFIGS.rglob("*.toml"))
+    return sorted(n.with_suffix("").as_posix() for n in names if n.parts[0] != EXPERIMENTS_FOLDER)
+
 
 def config_path(name: str | Path) -> Path:
     """A config file by path, or by name among the shipped configs (``full``,
@@ -305,9 +315,7 @@ def config_path(name: str | Path) -> Path:
     if p.is_file():
         return p
     named = CONFIGS / f"{name}.toml"
-    if named.is_file():
+    if named.is_file() and Path(name).parts[0] != EXPERIMENTS_FOLDER:
         return named
-    known = sorted(
-        c.relative_to(CONFIGS).with_suffix("").as_posix() for c in CONFIGS.rglob("*.toml")
-    )
+    known = config_names()
     raise FileNotFoundError(f"config {str(name)!r} is neither a file nor one of {known}")
