@@ -263,13 +263,15 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
 class Table:
     """One table of ``tables.toml``: its key (``4.1``, ``remesh``), title, rows (experiment
     ids, in order), and for a table read off another experiment's per-epoch log (Table
-    4.4), ``log_of``, that experiment, and ``intro``, the text above it."""
+    4.4), ``log_of``, that experiment, ``intro``, the text above it, and ``thesis``, the
+    thesis's numbers (%) that the text shows as ``{thesis[KEY]}``."""
 
     key: str
     title: str
     rows: tuple[str, ...] = ()
     log_of: str | None = None
     intro: str = ""
+    thesis: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -300,7 +302,7 @@ def load_tables(
         )
     tables = {}
     for key, spec in doc.get("tables", {}).items():
-        extra = sorted(set(spec) - {"title", "rows", "log_of", "intro"})
+        extra = sorted(set(spec) - {"title", "rows", "log_of", "intro", "thesis"})
         if extra or "title" not in spec:
             raise ValueError(f"{path}: table {key!r}: unknown key(s) {extra} or no title")
         tables[key] = Table(
@@ -308,7 +310,8 @@ def load_tables(
             spec["title"],
             tuple(spec.get("rows", ())),
             spec.get("log_of"),
-            spec.get("intro", ""),
+            " ".join(spec.get("intro", "").split()),
+            {k: float(v) for k, v in spec.get("thesis", {}).items()},
         )
     files = {p.stem: p for p in sorted(folder.glob("*.toml")) if p.name != TABLES_FILE}
     listed = [i for t in tables.values() for i in t.rows]

@@ -5,7 +5,8 @@ A record folder holds ``evaluation.json`` (the scores), ``run.json`` (how it was
 ``metrics.csv`` (a network's per-epoch log; a repeated row's ``metrics_tK-rR.csv``) and
 ``notes.md``: the prose on why the run was made and what it showed. No number in a note is
 typed by hand: ``shapecorr report`` fills each placeholder ``{EXPR}`` or ``{EXPR:N}`` (N
-decimals) from the records, where EXPR is a reference ``ID.FIELD``, a number, or such terms
+decimals) from the records, where EXPR is a reference ``ID.FIELD`` (or ``FIELD``: the note's
+own record's), a number, or such terms
 joined by `` + ``, `` - ``, `` * ``, `` / `` (spaces around the operator) and parentheses:
 ``{t4.1-full-toolbox-r2.accuracy}``, ``{t4.1-full.epoch[15].test_accuracy}``,
 ``{t4.3-gc1.accuracy - t4.1-full.accuracy:1}``. The fields (:data:`FIELDS`; percentages
@@ -20,9 +21,10 @@ in %, printed with 2 decimals unless said, mean errors with 3):
   ``train_accuracy`` (%), ``test_loss``, ``train_loss`` (2 decimals), ``seconds`` (0);
 - ``epochs[A-B].COLUMN.min|max``: the least or greatest over epochs A to B (inclusive);
   ``best.epoch`` and ``best.COLUMN``: the first epoch of highest test accuracy, and its value;
-- a repeated row's ``run[K-R].accuracy|within_005|mean_error`` (test set K, repeat R),
-  ``test_set[K].accuracy`` (the mean over its repeats), ``test_sets.accuracy.min|max`` and
-  ``runs.accuracy.min|max``.
+- a repeated row's ``run[K-R].accuracy|within_005|mean_error|seconds`` (test set K, repeat R),
+  ``test_set[K].accuracy`` (the mean over its repeats), ``test_sets.accuracy.min|max``,
+  ``runs.accuracy.min|max`` and ``test_sets.spread`` (the largest gap, in points, between
+  the repeats of one test set).
 
 A placeholder whose record is missing, or a field the record does not have, is an error
 naming the note and the placeholder.
@@ -184,7 +186,7 @@ class Record:
             if m[1] == "epoch":
                 return float(best + 1), 0
             return self._column(self.log[best], m[1]), COLUMNS[m[1]][1]
-        m = re.fullmatch(r"run\[(\d+)-(\d+)\]\.(accuracy|within_005|mean_error)", path)
+        m = re.fullmatch(r"run\[(\d+)-(\d+)\]\.(accuracy|within_005|mean_error|seconds)", path)
         if m:
             run = next(
                 (x for x in self._runs() if (x["test_set"], x["repeat"]) == (int(m[1]), int(m[2]))),
@@ -192,10 +194,19 @@ class Record:
             )
             if run is None:
                 raise KeyError(f"no run of test set {m[1]}, repeat {m[2]}")
+            if m[3] == "seconds":
+                return run["seconds"], 0
             return (run[m[3]], 3) if m[3] == "mean_error" else (100 * run[m[3]], 2)
         m = re.fullmatch(r"test_set\[(\d+)\]\.accuracy", path)
         if m:
             return self._test_set(int(m[1])), 2
+        if path == "test_sets.spread":
+            runs = self._runs()
+            spreads = []
+            for k in {run["test_set"] for run in runs}:
+                values = [100 * run["accuracy"] for run in runs if run["test_set"] == k]
+                spreads.append(max(values) - min(values))
+            return max(spreads), 2
         m = re.fullmatch(r"(test_sets|runs)\.accuracy\.(min|max)", path)
         if m:
             runs = self._runs()
@@ -219,20 +230,23 @@ class Records:
             self._loaded[exp_id] = Record(self.results / exp_id, self.thesis.get(exp_id))
         return self._loaded[exp_id]
 
-    def reference(self, ref: str) -> tuple[float, int]:
-        """``ID.FIELD`` (an id holds dots too: the longest id that fits)."""
+    def reference(self, ref: str, own: str | None = None) -> tuple[float, int]:
+        """``ID.FIELD`` (an id holds dots too: the longest id that fits), or ``FIELD`` of
+        the record ``own``."""
         cuts = [i for i, c in enumerate(ref) if c == "."]
         for i in reversed(cuts):
             if ref[:i] in self.thesis:
                 return self.record(ref[:i]).value(ref[i + 1 :])
-        raise KeyError(f"{ref!r} names no experiment")
+        if own is None:
+            raise KeyError(f"{ref!r} names no experiment")
+        return self.record(own).value(ref)
 
 
 _PLACEHOLDER = re.compile(r"\{([^{}]+)\}")
 _NUMBER = re.compile(r"\d+(\.\d+)?")
 
 
-def evaluate(expr: str, records: Records) -> tuple[float, int]:
+def evaluate(expr: str, records: Records, own: str | None = None) -> tuple[float, int]:
     """The value of a placeholder's expression and its default decimals (its first
     reference's)."""
     tokens = expr.replace("(", " ( ").replace(")", " ) ").split()
@@ -241,7 +255,7 @@ def evaluate(expr: str, records: Records) -> tuple[float, int]:
         if token in ("+", "-", "*", "/", "(", ")") or _NUMBER.fullmatch(token):
             python.append(token)
         else:
-            value, d = records.reference(token)
+            value, d = records.reference(token, own)
             python.append(repr(float(value)))
             digits.append(d)
     if not digits:
@@ -253,13 +267,14 @@ def evaluate(expr: str, records: Records) -> tuple[float, int]:
     return float(eval(compile(tree, "<placeholder>", "eval"), {"__builtins__": {}})), digits[0]
 
 
-def fill(text: str, records: Records, where: str = "") -> str:
-    """``text`` with every placeholder replaced by its value (see the module docstring)."""
+def fill(text: str, records: Records, where: str = "", own: str | None = None) -> str:
+    """``text`` with every placeholder replaced by its value (see the module docstring); a
+    reference without an id (``{accuracy}``) is to the record ``own``."""
 
     def one(m: re.Match) -> str:
         expr, _, decimals = m[1].partition(":")
         try:
-            value, digits = evaluate(expr, records)
+            value, digits = evaluate(expr, records, own)
             if decimals:
                 digits = int(decimals)
         except (KeyError, ValueError, SyntaxError, ZeroDivisionError) as e:
@@ -280,4 +295,4 @@ def read_notes(folder: Path, records: Records) -> str:
     path = folder / NOTES
     if not path.is_file():
         return ""
-    return " ".join(fill(path.read_text(), records, str(path)).split())
+    return " ".join(fill(path.read_text(), records, str(path), own=folder.name).split())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import os
+import re
 from pathlib import Path
 
 from shapecorr.evaluation import metrics
@@ -133,7 +134,8 @@ def render(
         title = spec.title
         lines += [f"## {title}", ""]
         if spec.log_of:
-            intro = fill(spec.intro, records, f"table {table}") if spec.intro else ""
+            intro = _table_thesis(spec.intro, spec.thesis)
+            intro = fill(intro, records, f"table {table}") if intro else ""
             lines += _training_length(intro, _complete_model_log(results, spec.log_of), spec.log_of)
             continue
         lines += [
@@ -186,6 +188,11 @@ def render(
         "",
     ]
     return "\n".join(lines)
+
+
+def _table_thesis(text: str, thesis: dict[str, float]) -> str:
+    """``text`` with each ``{thesis[KEY]}`` replaced by the table's thesis number KEY."""
+    return re.sub(r"\{thesis\[([^\]]+)\]\}", lambda m: f"{thesis[m[1]]:.2f}", text)
 
 
 #: The markers of the generated block in the README (:func:`headline`).
