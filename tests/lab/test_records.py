@@ -216,8 +216,8 @@ def _record_percentages(folder: Path) -> list[float]:
 
 def _known_values() -> set[str]:
     """Every percentage of every record (:func:`_record_percentages`), thesis number of the
-    experiment files, and number of a bench output (as is and × 100), printed with 1 to 3
-    decimals."""
+    experiment files, and number of a bench output (as is and × 100), printed with 1 to 6
+    decimals (a subnormal share is written 0.00003 %)."""
     values: list[float] = []
     for folder in RESULTS.iterdir():
         if folder.is_dir():
@@ -228,7 +228,7 @@ def _known_values() -> set[str]:
     for path in [*(REPO / "docs").glob("*.json"), *(REPO / "docs" / "benches").glob("*.json")]:
         _numbers(json.loads(path.read_text()), bench)
     values += bench + [100 * x for x in bench]
-    return {f"{v:.{d}f}" for v in values for d in (1, 2, 3)}
+    return {f"{v:.{d}f}" for v in values for d in range(1, 7)}
 
 
 def _documents() -> list[Path]:
