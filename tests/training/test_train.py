@@ -297,6 +297,18 @@ def test_a_finished_run_writes_its_model_without_loading_a_shape(cache_dir, tmp_
         train.train(cache_dir, run, other, two, progress=False, resume=True)
 
 
+def test_a_finished_run_is_not_replaced_unless_asked(cache_dir, tmp_path):
+    run = tmp_path / "run"
+    one = dataclasses.replace(TRAIN, epochs=1)
+    train.train(cache_dir, run, NET, one, progress=False)
+    before = {name: (run / name).read_bytes() for name in ("model.pt", "last.pt", "metrics.csv")}
+    with pytest.raises(train.RunExistsError, match="--resume.*--force"):
+        train.train(cache_dir, run, NET, one, progress=False)
+    assert {name: (run / name).read_bytes() for name in before} == before  # nothing lost
+    rows = train.train(cache_dir, run, NET, one, progress=False, force=True)
+    assert len(rows) == 1 and (run / "model.pt").read_bytes() != before["model.pt"]
+
+
 def test_resume_refuses_another_configuration(cache_dir, tmp_path):
     run = tmp_path / "run"
     train.train(cache_dir, run, NET, dataclasses.replace(TRAIN, epochs=1), progress=False)

@@ -47,6 +47,10 @@ CHECKPOINT_VERSION = 1
 PRECISIONS = ("fp32", "bf16")
 
 
+class RunExistsError(ValueError):
+    """The run folder already holds a run, and neither resuming nor replacing it was asked."""
+
+
 class TrainingStopped(Exception):
     """Raised by :func:`train` when ``should_stop`` asked it to stop: ``epochs`` epochs are
     done and checkpointed in ``run/last.pt``, and ``resume=True`` continues from there."""
@@ -308,6 +312,7 @@ def train(
     config_text: str | None = None,
     device: str | None = None,
     resume: bool = False,
+    force: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = lambda m: tqdm.write(m, file=sys.stderr),
     after_step: Callable[[int, int], None] | None = None,
@@ -336,6 +341,10 @@ def train(
     thread's mode is restored after (:func:`shapecorr.runtime.denormals.flushing`; ``log`` says when
     torch's threads started too early to take it).
 
+    A ``run_dir`` that already holds a run (``last.pt``, ``model.pt`` or ``metrics.csv``) is
+    refused with :class:`RunExistsError` unless ``resume`` continues it or ``force`` trains
+    it again from scratch, replacing it.
+
     ``should_stop()`` is asked after each epoch; when it says yes (on one rank at least) the
     run stops once that epoch is checkpointed and raises :class:`TrainingStopped`, writing no
     ``model.pt`` (:class:`shapecorr.runtime.interrupt.StopAtCheckpoint` asks it on a signal).
@@ -343,6 +352,12 @@ def train(
     check_precision(precision)  # before minutes of loading shapes
     run = Path(run_dir)
     last = run / "last.pt"
+    held = [p.name for p in (last, run / "model.pt", run / "metrics.csv") if p.is_file()]
+    if held and not (resume or force):
+        raise RunExistsError(
+            f"{run} already holds a training run ({', '.join(held)}): pass --resume to "
+            "continue it, --force to train it again from scratch, or choose another --out"
+        )
     ckpt = load_checkpoint(last) if resume and last.is_file() else None
     if ckpt is not None and ckpt["epoch"] + 1 >= training.epochs:  # no shape need be loaded
         rows = _finished(ckpt, last, network, training, cache_dir, config_text)
