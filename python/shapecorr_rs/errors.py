@@ -48,10 +48,10 @@ class MeshError(ValueError):
 
     def __init__(self, message: str, issues=()):
         self.issues = [i if isinstance(i, MeshIssue) else MeshIssue(*i) for i in issues]
-        hint = ""
-        if any(i.repairable for i in self.issues):
-            hint = " (shapecorr_rs.repair_mesh can fix the degenerate/duplicate/unreferenced parts)"
-        super().__init__(message + hint)
+        hint = " (shapecorr_rs.repair_mesh can fix the degenerate/duplicate/unreferenced parts)"
+        if any(i.repairable for i in self.issues) and not message.endswith(hint):
+            message += hint  # once: a MeshError re-raised with the file's name keeps it
+        super().__init__(message)
 
     @property
     def kind(self) -> str | None:
