@@ -12,7 +12,8 @@ class MeshIssue:
     kind: the documented name (``non_finite``, ``index_out_of_range``, ``degenerate_face``,
         ``duplicate_face``, ``non_manifold_edge``, ``non_manifold_vertex``,
         ``inconsistent_orientation``, ``unreferenced_vertex``, ``multiple_components``,
-        ``boundary``, ``empty``).
+        ``boundary``, ``empty``; and ``scale``, coordinates too large or too small for the
+        geometry, which :class:`~shapecorr_rs.Mesh` checks after the others).
     index: the first offending vertex or face (see ``on_face``).
     count: how many vertices, faces or components are affected.
     """

@@ -20,6 +20,12 @@ from .patch import PatchOperator
 
 RadiusUnit = Literal["diameter", "absolute"]
 
+#: The coordinate extents (largest side of the bounding box, mesh units) that the geometry
+#: computes in: beyond about 1e-40 and 1e60 the barycentric operator's triangulation (spade)
+#: silently loses its disks, and near 1e±77 areas and squared lengths leave double
+#: precision; no mesh of a real object needs more than this range.
+SCALE_RANGE = (1e-20, 1e20)
+
 
 def _as_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     v = np.ascontiguousarray(vertices, dtype=np.float64)
@@ -107,7 +113,8 @@ class Mesh:
     vertices: (V, 3) float coordinates; faces: (F, 3) integer indices, counter-clockwise
     seen from outside. Raises :class:`MeshError` for NaN/Inf coordinates, bad indices,
     degenerate or duplicate faces, non-manifold edges or vertices, inconsistent orientation,
-    unreferenced vertices, and (unless allowed) boundaries or several components.
+    unreferenced vertices, and (unless allowed) boundaries or several components; and
+    coordinates whose extent is outside :data:`SCALE_RANGE` (kind ``scale``: rescale them).
     The arrays are copied and never modified.
     """
 
@@ -121,6 +128,15 @@ class Mesh:
     ):
         v, f = _as_arrays(vertices, faces)
         self._native = _native.Mesh(v, f, allow_boundary, allow_multiple_components)
+        extent = float(np.max(v.max(axis=0) - v.min(axis=0)))
+        if not SCALE_RANGE[0] <= extent <= SCALE_RANGE[1]:
+            message = (
+                f"the coordinates span {extent:.3g} mesh units, outside the {SCALE_RANGE[0]:g} "
+                f"to {SCALE_RANGE[1]:g} that the geometry computes in: rescale the vertices "
+                f"(e.g. divide them by {extent:.3g}); radii relative to the diameter and the "
+                "descriptors do not change with scale"
+            )
+            raise MeshError("invalid mesh: " + message, [("scale", 0, len(v), message)])
         v = v.copy()
         f = f.copy()
         v.flags.writeable = False

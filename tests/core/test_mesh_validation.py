@@ -232,8 +232,27 @@ def test_a_stray_far_vertex_does_not_make_faces_degenerate():
     assert [i.kind for i in sc.validate_mesh(far, f)] == ["unreferenced_vertex"]
     rv, rf, report = sc.repair_mesh(far, f)
     assert report.dropped_degenerate_faces == 0 and len(rf) == len(f)
-    tiny = sc.Mesh(v * 1e-100, f)  # scale-free: a tiny mesh is not degenerate
+    tiny = sc.Mesh(v * 1e-15, f)  # scale-free: a tiny mesh is not degenerate
     assert tiny.n_vertices == len(v)
+
+
+@pytest.mark.parametrize("scale", [1e-100, 1e-30, 1e30, 1e80])
+def test_coordinates_beyond_the_range_the_geometry_computes_in_are_refused(scale):
+    v, f = sphere(2)
+    with pytest.raises(MeshError, match="rescale the vertices") as e:
+        sc.Mesh(v * scale, f)
+    assert e.value.kind == "scale"
+
+
+@pytest.mark.parametrize("scale", [1e-19, 1e-6, 1e6, 1e19])  # the sphere spans 2
+def test_every_operator_is_the_same_across_the_accepted_scales(scale):
+    v, f = sphere(3)
+    for interpolation in ("soft", "barycentric", "toolbox"):
+        ref = sc.Mesh(v, f).patch_operator(0.1, interpolation=interpolation).matrix
+        op = sc.Mesh(v * scale, f).patch_operator(0.1, interpolation=interpolation).matrix
+        assert np.isfinite(op.data).all()
+        assert abs(op.nnz - ref.nnz) <= 0.01 * ref.nnz  # rounding moves a few bin edges
+        np.testing.assert_allclose(op.sum(axis=1), ref.sum(axis=1), atol=1e-4)
 
 
 def test_a_fin_is_non_manifold_not_a_second_component():
