@@ -40,13 +40,13 @@ def faust_path() -> Path:
 
 
 def precomputed_cache(tmp_path_factory, dataset, **settings) -> Path:
-    """A small dataset precomputed into a fresh folder (60 eigenpairs, radius 3 %, and any
-    other ``PrecomputeConfig`` settings given)."""
+    """A small dataset precomputed into a fresh folder (60 eigenpairs, the thesis's soft
+    operator at radius 3 %, and any other ``PrecomputeConfig`` settings given)."""
     from shapecorr import cache
     from shapecorr.cache.precompute import precompute_dataset
 
     out = tmp_path_factory.mktemp("cache")
-    config = cache.PrecomputeConfig(**{"n_eigen": 60, "radius": 0.03, **settings})
+    config = cache.PrecomputeConfig.preset("thesis", **{"n_eigen": 60, "radius": 0.03, **settings})
     report = precompute_dataset(dataset, out, config, progress=False)
     assert report.ok, report.summary()
     return out

@@ -14,7 +14,7 @@ import shapecorr_rs as sc
 from conftest import bumpy_ellipsoid
 from shapecorr import cache
 
-CONFIG = cache.PrecomputeConfig(n_eigen=30, radius=0.05)
+CONFIG = cache.PrecomputeConfig.preset("thesis", n_eigen=30, radius=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +119,7 @@ def test_key_changes_with_mesh_config_and_range(shape):
     moved = v.copy()
     moved[0, 0] += 1e-9
     assert k != cache.cache_key(moved, f, CONFIG, 50.0)
-    assert k != cache.cache_key(v, f, cache.PrecomputeConfig(n_eigen=31, radius=0.05), 50.0)
+    assert k != cache.cache_key(v, f, dataclasses.replace(CONFIG, n_eigen=31), 50.0)
     assert k != cache.cache_key(v, f, CONFIG, 51.0)
 
 
@@ -151,3 +151,22 @@ def test_samples_are_scale_invariant(shape, arrays, scale):
         np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4 * np.abs(a).max(), err_msg=block)
     np.testing.assert_array_equal(other["patch_indices"], arrays["patch_indices"])
     np.testing.assert_allclose(other["patch_data"], arrays["patch_data"], atol=1e-5)
+
+
+def test_the_defaults_are_the_best_preset_and_the_thesis_is_one_preset_away():
+    assert cache.PrecomputeConfig() == cache.PrecomputeConfig.preset("best")
+    best = cache.PrecomputeConfig()
+    assert (best.interpolation, best.radius) == ("toolbox", 0.02)
+    thesis = cache.PrecomputeConfig.preset("thesis")
+    assert (thesis.interpolation, thesis.radius, thesis.gv_basis) == ("soft", 0.01, 150)
+    # Given settings override the preset's; None leaves the preset's (an unset CLI flag).
+    assert cache.PrecomputeConfig.preset("thesis", radius=0.03).radius == 0.03
+    assert cache.PrecomputeConfig.preset("thesis", radius=None).radius == 0.01
+    assert cache.PrecomputeConfig.preset("best", interpolation="soft").radius == 0.02
+    with pytest.raises(ValueError, match="unknown precompute preset 'fast'"):
+        cache.PrecomputeConfig.preset("fast")
+
+
+def test_a_record_without_interpolation_reads_back_as_the_soft_operator_of_its_time():
+    assert cache.config_from_meta({"radius": 0.01}).interpolation == "soft"
+    assert cache.config_from_meta({"interpolation": "toolbox"}).interpolation == "toolbox"

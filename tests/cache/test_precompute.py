@@ -26,7 +26,8 @@ def folder(tmp_path):
 
 
 def run(folder, out, *extra):
-    return cli.main(["precompute", str(folder), "--out", str(out), "--eigen", "20", *extra])
+    argv = ["precompute", str(folder), "--out", str(out), "--eigen", "20", "--preset", "thesis"]
+    return cli.main([*argv, *extra])
 
 
 def test_precompute_writes_one_file_per_shape_and_resumes(folder, tmp_path, capsys):
@@ -169,3 +170,13 @@ def test_workers_get_one_blas_thread_and_the_caller_keeps_its_environment(monkey
     }
     assert "OPENBLAS_NUM_THREADS" not in os.environ and "OMP_NUM_THREADS" not in os.environ
     assert os.environ["MKL_NUM_THREADS"] == "2"
+
+
+def test_a_cache_of_other_settings_is_refused_and_left_as_it_was(folder, tmp_path):
+    out = tmp_path / "cache"
+    assert run(folder, out, "--radius", "0.05", "--descriptors", "hks") == 0
+    before = sorted(p.name for p in out.glob("*.npz"))
+    with pytest.raises(SystemExit, match=r"other settings \(radius 0\.05 there, 0\.04 asked\)"):
+        run(folder, out, "--radius", "0.04", "--descriptors", "hks")
+    assert sorted(p.name for p in out.glob("*.npz")) == before
+    assert cache.CacheDir(out).config().interpolation == "soft"  # --preset thesis

@@ -5,6 +5,7 @@ parallel through :mod:`.driver`)."""
 
 from shapecorr.cache.format import (
     FORMAT_VERSION,
+    PRESETS,
     SPECTRAL_SCALES,
     SPECTRUM_FORMAT_VERSION,
     CachedSample,
@@ -30,6 +31,7 @@ from shapecorr.cache.reader import CacheDir  # noqa: E402 (after format)
 __all__ = [
     "CacheDir",
     "FORMAT_VERSION",
+    "PRESETS",
     "SPECTRAL_SCALES",
     "SPECTRUM_FORMAT_VERSION",
     "CachedSample",

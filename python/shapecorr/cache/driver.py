@@ -7,6 +7,7 @@ precomputed; each worker process loads the dataset once (the synthetic one is ge
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import time
@@ -21,6 +22,7 @@ from shapecorr.cache.precompute import (
     read_gv_range,
     write_reference,
 )
+from shapecorr.cache.reader import CacheDir
 from shapecorr.data import datasets
 from shapecorr.runtime.parallel import map_in_processes
 
@@ -44,6 +46,24 @@ def _precompute_one(args: tuple) -> Report:
     )
 
 
+def _refuse_other_settings(out: Path, config: PrecomputeConfig) -> None:
+    """A ValueError when ``out`` already holds samples precomputed with other settings (a
+    cache of the old defaults, another preset): one cache, one setting."""
+    held = CacheDir(out)
+    if not held.has_samples() or held.config() == config:
+        return
+    old = held.config()
+    changed = [
+        f"{f.name} {getattr(old, f.name)!r} there, {getattr(config, f.name)!r} asked"
+        for f in dataclasses.fields(config)
+        if getattr(old, f.name) != getattr(config, f.name)
+    ]
+    raise ValueError(
+        f"{out} holds samples precomputed with other settings ({'; '.join(changed)}): "
+        "precompute into another --out, or delete the folder first"
+    )
+
+
 def precompute(
     dataset: str,
     out: str | os.PathLike,
@@ -62,12 +82,13 @@ def precompute(
     shape from the Kth; threads: Rust threads per worker (default: the cores shared between
     the workers); gv_range_from: a training cache whose geometry-vector range this cache
     reuses (a test set precomputed apart from its training set). Raises KeyError,
-    FileNotFoundError or ValueError for an unknown dataset, a missing file, or settings
-    that another dataset's cache in ``out`` contradicts."""
+    FileNotFoundError or ValueError for an unknown dataset, a missing file, or a cache in
+    ``out`` of another dataset or other settings."""
     start = time.perf_counter()
     loaded = datasets.by_name(dataset)
     out = Path(out)
     gv_range = read_gv_range(gv_range_from, config) if gv_range_from else None
+    _refuse_other_settings(out, config)
     out.mkdir(parents=True, exist_ok=True)
     write_reference(loaded, out)  # a folder of another dataset's cache stops here
     k, n = shard

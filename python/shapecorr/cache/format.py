@@ -54,6 +54,10 @@ class PrecomputeConfig:
     with pose while the diameter does: between two TOSCA dog poses the diameter differs by
     up to 8.8 % at areas within 0.7 %, which moves eigenvalues by up to 19 % and scales every
     HKS value with them (docs/precompute.md, "Spectral descriptors across poses").
+
+    The field defaults are the best settings measured on FAUST, the patch operator of Masci
+    et al.'s toolbox at 2 % of the geodesic diameter (:data:`PRESETS` ``"best"``); the
+    thesis's, the soft operator at 1 %, are ``PrecomputeConfig.preset("thesis")``.
     """
 
     descriptors: tuple[str, ...] = ("gv", "hks", "shot")
@@ -64,10 +68,10 @@ class PrecomputeConfig:
     wks_energies: int = 100
     shot_radius: float = 0.05
     shot_bins: int = 16
-    radius: float = 0.01
+    radius: float = 0.02
     n_rho: int = 5
     n_theta: int = 16
-    interpolation: str = "soft"
+    interpolation: str = "toolbox"
     spectral_scale: str = "area"
 
     def __post_init__(self):
@@ -84,12 +88,35 @@ class PrecomputeConfig:
         if self.gv_basis < 4:  # cubic B-splines: at least degree + 1 of them
             raise ValueError(f"gv_basis must be at least 4 (cubic B-splines), got {self.gv_basis}")
 
+    @classmethod
+    def preset(cls, name: str = "best", **overrides) -> PrecomputeConfig:
+        """The settings of a named preset (:data:`PRESETS`: ``"best"``, ``"thesis"``), with
+        any field given in ``overrides`` (``None`` values ignored) taking its place:
+        ``PrecomputeConfig.preset("thesis", radius=0.03)``."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown precompute preset {name!r}: use one of {sorted(PRESETS)}")
+        given = {k: v for k, v in overrides.items() if v is not None}
+        return cls(**{**PRESETS[name], **given})
+
+
+#: Named precompute settings, the fields where they differ from each other. ``best``: the
+#: settings behind the best FAUST accuracy measured (the toolbox's operator at 2 %, the
+#: ``t4.1-full-toolbox-r2`` record), which are also the field defaults; ``thesis``: the
+#: thesis's soft weights at 1 % with 150 geometry-vector splines.
+PRESETS: dict[str, dict] = {
+    "best": {"radius": 0.02, "interpolation": "toolbox", "gv_basis": 150},
+    "thesis": {"radius": 0.01, "interpolation": "soft", "gv_basis": 150},
+}
+
 
 def config_from_meta(fields: dict) -> PrecomputeConfig:
     """The :class:`PrecomputeConfig` recorded in a cache file's or a model's meta (JSON lists
-    become tuples). A config recorded before ``spectral_scale`` existed was ``"diameter"``."""
+    become tuples). A config recorded before ``spectral_scale`` existed was ``"diameter"``;
+    a field missing from a record reads as what it meant when records were written without
+    it, not as today's default (``interpolation``: ``"soft"``, the default until the
+    toolbox's operator became the best measured)."""
     fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
-    return PrecomputeConfig(**{"spectral_scale": "diameter", **fields})
+    return PrecomputeConfig(**{"spectral_scale": "diameter", "interpolation": "soft", **fields})
 
 
 def same_precompute(a: dict | None, b: dict | None) -> bool:
