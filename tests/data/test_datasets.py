@@ -152,6 +152,55 @@ def test_missing_folders_are_named():
         datasets.folder("/nowhere")
 
 
+@pytest.mark.parametrize(
+    ("name", "layout"),
+    [
+        ("faust", "MPI-FAUST/training/registrations/tr_reg_000.ply … tr_reg_099.ply"),
+        ("faust_random", "MPI-FAUST/training/registrations/tr_reg_000.ply"),
+        ("faust_5k", "FAUST_5k/vtx_5k/tr_reg_000.off … tr_reg_099.off"),
+        ("tosca", "TOSCA/meshes/"),
+        ("tosca_mixed_7k", "TOSCA/cross_class/"),
+        ("scape", "SCAPE/mesh000.off … mesh071.off"),
+    ],
+)
+def test_a_missing_benchmark_names_shapecorr_data_the_folder_and_the_layout(
+    name, layout, tmp_path, monkeypatch
+):
+    monkeypatch.setenv("SHAPECORR_DATA", str(tmp_path))
+    with pytest.raises(datasets.DataNotFoundError) as e:
+        datasets.by_name(name)
+    text = str(e.value)
+    assert "\n" not in text and f"$SHAPECORR_DATA (set to {tmp_path})" in text
+    assert f"not found at {tmp_path}/" in text  # the folder it looked in
+    assert layout in text and 'docs/data.md ("Getting the data")' in text
+    assert isinstance(e.value, FileNotFoundError)  # what callers catch
+
+
+def test_an_unknown_dataset_points_to_the_data_doc(monkeypatch):
+    monkeypatch.delenv("SHAPECORR_DATA", raising=False)
+    with pytest.raises(KeyError) as e:
+        datasets.by_name("faust_10k")
+    assert "$SHAPECORR_DATA (unset" in e.value.args[0] and "docs/data.md" in e.value.args[0]
+
+
+def test_a_faust_folder_without_registrations_says_what_it_expects(tmp_path):
+    (tmp_path / "MPI-FAUST" / "training" / "registrations").mkdir(parents=True)
+    with pytest.raises(datasets.DataNotFoundError, match="no tr_reg_XXX.ply files in .*tr_reg_099"):
+        datasets.faust(tmp_path / "MPI-FAUST")
+
+
+def test_the_data_root_is_beside_the_checkout_from_any_working_directory(tmp_path, monkeypatch):
+    from conftest import REPO
+
+    monkeypatch.delenv("SHAPECORR_DATA", raising=False)
+    monkeypatch.chdir(tmp_path)
+    beside = REPO.parent / "shared" / "data"
+    expected = beside if beside.is_dir() else tmp_path.parent / "shared" / "data"
+    assert datasets.data_root() == expected
+    monkeypatch.setenv("SHAPECORR_DATA", str(tmp_path))
+    assert datasets.data_root() == tmp_path
+
+
 def _mean_edge(v: np.ndarray, f: np.ndarray) -> float:
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     return float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())

@@ -154,6 +154,15 @@ def test_remeshed_layout_errors_name_the_file(tmp_path, poses):
 # -- neither layout ----------------------------------------------------------------------------
 
 
+def test_the_original_layout_as_distributed_has_its_meshes_in_Meshes(tmp_path):
+    v, f = sphere(1)
+    for i in (0, 1, 2):
+        _write(tmp_path / "Meshes" / f"mesh{i:03d}.off", v, f)
+    ds = datasets.scape(tmp_path)
+    assert [s.name for s in ds.samples] == ["mesh000", "mesh001", "mesh002"]
+    assert ds.samples[0].path.parent.name == "Meshes"
+
+
 def test_missing_or_unrecognised_folders_are_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="SCAPE not found at /nowhere/SCAPE"):
         datasets.scape("/nowhere/SCAPE")

@@ -90,21 +90,66 @@ class Dataset:
         return [s for s in self.samples if s.split == which]
 
 
+#: The source checkout this package runs from (``python/shapecorr/data/`` is three below).
+_CHECKOUT = Path(__file__).resolve().parents[3]
+
+#: Where a user learns to get the benchmark data; every "not found" error points there.
+DATA_DOC = 'docs/data.md ("Getting the data")'
+
+#: The layout each benchmark reader expects under the data root (:func:`data_root`).
+LAYOUTS = {
+    "FAUST": "MPI-FAUST/training/registrations/tr_reg_000.ply … tr_reg_099.ply",
+    "FAUST_5k": "FAUST_5k/vtx_5k/tr_reg_000.off … tr_reg_099.off with "
+    "FAUST_5k/vtx_5k/corres/tr_reg_XXX.vts and sampleID.vts, beside "
+    "MPI-FAUST/training/registrations/tr_reg_000.ply (the template its labels index)",
+    "TOSCA": "TOSCA/meshes/cat0.off … horse17.off with "
+    "TOSCA/cross_class/tosca_A_tosca_B_corres.txt (cat0↔dog0, dog0↔horse0)",
+    "SCAPE": "SCAPE/mesh000.off … mesh071.off (.ply too; or in SCAPE/Meshes/ or "
+    "SCAPE/meshes/), or the remeshed SCAPE_r: SCAPE/shapes/*.off with SCAPE/corres/*.vts",
+}
+
+
 def data_root() -> Path:
     """``$SHAPECORR_DATA``; else ``../shared/data`` beside the source checkout this package
     runs from, or beside the working directory."""
     env = os.environ.get("SHAPECORR_DATA")
     if env:
         return Path(env)
-    beside_checkout = Path(__file__).resolve().parents[3] / "shared" / "data"
+    beside_checkout = _CHECKOUT.parent / "shared" / "data"
     if beside_checkout.is_dir():
         return beside_checkout
     return Path.cwd().parent / "shared" / "data"
 
 
-def _require(path: Path, what: str) -> Path:
+def _where_data_is_read() -> str:
+    env = os.environ.get("SHAPECORR_DATA")
+    if env:
+        return f"$SHAPECORR_DATA (set to {env})"
+    return f"$SHAPECORR_DATA (unset, so ../shared/data beside the checkout: {data_root()})"
+
+
+class DataNotFoundError(FileNotFoundError):
+    """A benchmark dataset, or a file of it, is not where it was looked for. The message, one
+    line, names the path, ``$SHAPECORR_DATA``, the layout the reader expects and
+    :data:`DATA_DOC`."""
+
+
+def data_not_found(dataset: str, message: str) -> DataNotFoundError:
+    """``message`` (what is missing where) followed by where ``dataset`` (a key of
+    :data:`LAYOUTS`) is read from, its layout and the doc that says how to get it."""
+    return DataNotFoundError(
+        f"{message}; {dataset} is read from {_where_data_is_read()}, laid out as "
+        f"{LAYOUTS[dataset]}; see {DATA_DOC}"
+    )
+
+
+def _require(path: Path, what: str, dataset: str | None = None) -> Path:
+    """``path`` if it exists; else FileNotFoundError, for a benchmark ``dataset`` a
+    :class:`DataNotFoundError` that says where the data is read from and its layout."""
     if not path.exists():
-        raise FileNotFoundError(f"{what} not found at {path}")
+        if dataset is None:
+            raise FileNotFoundError(f"{what} not found at {path}")
+        raise data_not_found(dataset, f"{what} not found at {path}")
     return path
 
 
@@ -134,10 +179,11 @@ def faust(
     base = _require(
         Path(root or data_root() / "MPI-FAUST") / "training" / "registrations",
         "MPI-FAUST registrations",
+        "FAUST",
     )
     paths = sorted(base.glob("tr_reg_[0-9][0-9][0-9].ply"))
     if not paths:
-        raise FileNotFoundError(f"no tr_reg_XXX.ply files in {base}")
+        raise data_not_found("FAUST", f"no tr_reg_XXX.ply files in {base}")
     n = 6890
     held_out = set(range(n_train, 1000)) if test is None else set(test)  # numbers: 3 digits
     samples = [
@@ -154,9 +200,9 @@ def faust(
 
 def faust_5k(root: str | os.PathLike | None = None, n_train: int = 80) -> Dataset:
     """Remeshed FAUST (~5000 vertices each), labelled by FAUST-template vertex."""
-    base = _require(Path(root or data_root() / "FAUST_5k") / "vtx_5k", "FAUST_5k")
-    corres = _require(base / "corres", "FAUST_5k correspondences")
-    sample_id = _read_indices(_require(corres / "sampleID.vts", "sampleID.vts")) - 1
+    base = _require(Path(root or data_root() / "FAUST_5k") / "vtx_5k", "FAUST_5k", "FAUST_5k")
+    corres = _require(base / "corres", "FAUST_5k correspondences", "FAUST_5k")
+    sample_id = _read_indices(_require(corres / "sampleID.vts", "sampleID.vts", "FAUST_5k")) - 1
 
     def labels_of(path: Path) -> Callable[[], np.ndarray]:
         def load() -> np.ndarray:
@@ -181,7 +227,8 @@ def faust_5k(root: str | os.PathLike | None = None, n_train: int = 80) -> Datase
     template = template / "training" / "registrations" / "tr_reg_000.ply"
 
     def reference() -> tuple[np.ndarray, np.ndarray]:
-        return sc.read_mesh_arrays(_require(template, "the FAUST template for FAUST_5k labels"))
+        found = _require(template, "the FAUST template for FAUST_5k labels", "FAUST_5k")
+        return sc.read_mesh_arrays(found)
 
     return Dataset(
         "faust_5k",
@@ -241,8 +288,8 @@ def tosca(
     or whole classes (``("horse",)``) held out for testing.
     """
     base = Path(root or data_root() / "TOSCA")
-    meshes = _require(base / "meshes", "TOSCA meshes")
-    corres = _require(base / "cross_class", "TOSCA cross-class maps")
+    meshes = _require(base / "meshes", "TOSCA meshes", "TOSCA")
+    corres = _require(base / "cross_class", "TOSCA cross-class maps", "TOSCA")
     unknown = set(classes) - set(TOSCA_CLASSES)
     if unknown:
         raise ValueError(f"unknown TOSCA classes {sorted(unknown)}; known: {TOSCA_CLASSES}")
@@ -476,10 +523,10 @@ def scape(root: str | os.PathLike | None = None, n_train: int | None = None) -> 
     the standard 51 (of 71: the last 20 test) and, with fewer than 71 shapes, all but the last
     fifth (rounded up).
     """
-    base = _require(Path(root or data_root() / "SCAPE"), "SCAPE")
+    base = _require(Path(root or data_root() / "SCAPE"), "SCAPE", "SCAPE")
     if (base / "shapes").is_dir() or (base / "corres").is_dir():
         return _scape_remeshed(base, n_train)
-    for where in (base, base / "meshes"):
+    for where in (base, base / "Meshes", base / "meshes"):  # Meshes/: as distributed
         if not where.is_dir():
             continue
         by_stem: dict[str, Path] = {}
@@ -490,8 +537,9 @@ def scape(root: str | os.PathLike | None = None, n_train: int | None = None) -> 
         if by_stem:
             return _scape_original(where, sorted(by_stem.values(), key=_natural), n_train)
     raise ValueError(
-        f"{base} is not a SCAPE folder: expected meshNNN.ply|off files (in it or in meshes/) "
-        f"for the original SCAPE, or shapes/*.off with corres/*.vts for SCAPE_r"
+        f"{base} is not a SCAPE folder: expected meshNNN.ply|off files (in it, Meshes/ or "
+        f"meshes/) for the original SCAPE, or shapes/*.off with corres/*.vts for SCAPE_r; "
+        f"SCAPE is read from {_where_data_is_read()}; see {DATA_DOC}"
     )
 
 
@@ -519,13 +567,13 @@ def _scape_original(base: Path, paths: list[Path], n_train: int | None) -> Datas
 
 
 def _scape_remeshed(base: Path, n_train: int | None) -> Dataset:
-    shapes = _require(base / "shapes", "SCAPE_r shapes folder")
-    corres = _require(base / "corres", "SCAPE_r correspondences folder")
+    shapes = _require(base / "shapes", "SCAPE_r shapes folder", "SCAPE")
+    corres = _require(base / "corres", "SCAPE_r correspondences folder", "SCAPE")
     paths = sorted((p for p in shapes.iterdir() if p.suffix.lower() == ".off"), key=_natural)
     if not paths:
-        raise FileNotFoundError(f"no .off files in {shapes}")
+        raise data_not_found("SCAPE", f"no .off files in {shapes}")
     for p in paths:
-        _require(corres / f"{p.stem}.vts", f"correspondence file of {p.name}")
+        _require(corres / f"{p.stem}.vts", f"correspondence file of {p.name}", "SCAPE")
     ref = paths[0]
     n_classes = len(sc.read_mesh_arrays(ref)[0])
     cache: dict[str, np.ndarray] = {}
@@ -684,7 +732,8 @@ def by_name(name: str) -> Dataset:
     if Path(name).is_dir():
         return folder(name)
     raise KeyError(
-        f"unknown dataset {name!r}: use synthetic, faust, faust_random, faust_5k, tosca, "
-        "tosca_mixed, tosca_horses, tosca_7k, tosca_mixed_7k, tosca_horses_7k, "
-        "tosca_mixed(_7k)_t2 … _t5, scape or a folder"
+        f"unknown dataset {name!r} (and no folder of that name): use synthetic, faust, "
+        "faust_random, faust_5k, tosca, tosca_mixed, tosca_horses, tosca_7k, tosca_mixed_7k, "
+        "tosca_horses_7k, tosca_mixed(_7k)_t2 … _t5, scape or a folder of meshes; the "
+        f"benchmarks are read from {_where_data_is_read()}, see {DATA_DOC}"
     )
