@@ -260,3 +260,17 @@ def test_faust_normalisers(faust_path):
     labels = sources.copy()
     e = metrics.geodesic_errors(np.roll(labels, 1), labels, g)
     assert 0 < e.mean() and e.max() <= g.diameter / g.sqrt_area + 1e-9
+
+
+def test_curve_plots_name_the_model_or_the_baseline_they_score():
+    from shapecorr.evaluation.scoring import curve_title
+
+    model = {"model": "runs/full/model.pt", "split": "test"}
+    assert (
+        curve_title("full", model, "cache/faust")
+        == "runs/full/model.pt: test shapes of cache/faust"
+    )
+    forest = {"baseline": "forest", "split": None}
+    assert (
+        curve_title("forest", forest, "cache/tosca") == "forest baseline: all shapes of cache/tosca"
+    )

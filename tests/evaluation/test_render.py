@@ -91,3 +91,78 @@ def test_pair_png_is_written_and_not_blank(shape, tmp_path):
     assert len(np.unique((rgb[painted] * 31).astype(int), axis=0)) > 100  # coloured, shaded
     with pytest.raises(ValueError, match="up"):
         render.render_pair_png(path, (v, f, ref), (v, f, ref), up="w")
+
+
+def _tall(shape, axis: int, stretch: float = 3.0):
+    """The shape stretched along mesh ``axis``: a figure standing along it."""
+    v, f = shape
+    scale = np.ones(3)
+    scale[axis] = stretch
+    return v * scale, f
+
+
+def _drawn_extent(fig):
+    """Per panel: (the panel's box in display pixels, (V, 2) display coordinates of every
+    drawn triangle corner)."""
+    out = []
+    for ax in fig.axes:
+        (poly,) = ax.collections
+        corners = np.concatenate([p.vertices for p in poly.get_paths()])
+        out.append((ax.get_window_extent(), ax.transData.transform(corners)))
+    return out
+
+
+@pytest.mark.parametrize("up", ["auto", "y"])
+def test_every_projected_vertex_is_inside_its_panel_and_the_figure(shape, up):
+    # A tall figure (the head-and-feet case) beside a wide one: nothing may be clipped.
+    tall, wide = _tall(shape, 1, 4.0), _tall(shape, 0, 4.0)
+    colors = render.correspondence_colors(tall[0])
+    fig = render.pair_figure((*tall, colors), (*wide, colors), "title", up=up)
+    fig.canvas.draw()
+    width = fig.bbox.width
+    title_bottom = min(t.get_window_extent().y0 for t in fig.texts)  # labels and title
+    for box, xy in _drawn_extent(fig):
+        assert (xy[:, 0] >= box.x0 - 0.5).all() and (xy[:, 0] <= box.x1 + 0.5).all()
+        assert (xy[:, 1] >= box.y0 - 0.5).all() and (xy[:, 1] <= box.y1 + 0.5).all()
+        assert box.x0 >= 0 and box.x1 <= width and box.y0 >= 0 and box.y1 <= title_bottom
+    # At the largest scale that fits: one drawing spans its panel's height or width.
+    fill = [
+        max(np.ptp(xy[:, 0]) / b.width, np.ptp(xy[:, 1]) / b.height) for b, xy in _drawn_extent(fig)
+    ]
+    assert max(fill) > 0.9
+
+
+def test_panels_are_labelled_a_and_b(shape):
+    v, f = shape
+    c = render.correspondence_colors(v)
+    fig = render.pair_figure((v, f, c), (v, f, c))
+    assert sorted(t.get_text() for t in fig.texts) == ["A", "B"]
+    fig = render.pair_figure((v, f, c), (v, f, c), "t", labels=("A: x", "B: y"))
+    assert {"A: x", "B: y"} <= {t.get_text() for t in fig.texts}
+
+
+def test_the_up_axis_is_chosen_per_shape(shape):
+    y_up, z_up = _tall(shape, 1, 5.0), _tall(shape, 2, 5.0)
+    assert (render.up_axis(y_up[0]), render.up_axis(z_up[0])) == ("y", "z")
+    colors = render.correspondence_colors(y_up[0])
+    for up in ("auto", ("y", "z")):
+        fig = render.pair_figure((*y_up, colors), (*z_up, colors), up=up)
+        for _, xy in _drawn_extent(fig):
+            assert np.ptp(xy[:, 1]) > 2 * np.ptp(xy[:, 0])  # both drawn standing
+    # One axis for both, as before: the z-up shape is seen from above its "head".
+    fig = render.pair_figure((*y_up, colors), (*z_up, colors), up="y")
+    _, (_, z_xy) = _drawn_extent(fig)
+    assert np.ptp(z_xy[:, 1]) < np.ptp(z_xy[:, 0])
+    with pytest.raises(ValueError, match="up"):
+        render.pair_figure((*y_up, colors), (*z_up, colors), up=("y", "w"))
+
+
+def test_the_png_leaves_a_margin_on_every_side(shape, tmp_path):
+    tall = _tall(shape, 1, 4.0)
+    colors = render.correspondence_colors(tall[0])
+    path = tmp_path / "pair.png"
+    render.render_pair_png(path, (*tall, colors), (*tall, colors))
+    painted = (mpimg.imread(path)[..., :3] < 0.95).any(axis=2)
+    rows, cols = np.flatnonzero(painted.any(axis=1)), np.flatnonzero(painted.any(axis=0))
+    assert rows[0] > 0 and rows[-1] < painted.shape[0] - 1  # neither head nor feet cut
+    assert cols[0] > 0 and cols[-1] < painted.shape[1] - 1

@@ -152,13 +152,14 @@ def match_files(
     *,
     device: str | None = None,
     threads: int | None = None,
-    up: str = "auto",
+    up: str | tuple[str, str] = "auto",
 ) -> Match:
     """``shapecorr match``: read A and B, match them, and write to ``out_dir``:
     ``A_to_B.txt`` (one 0-based vertex index of B per line, in A's vertex order),
     ``A.ply`` and ``B.ply`` coloured so that corresponding points share a colour, and
-    ``A_to_B.png``, both shapes rendered side by side with the mesh axis ``up`` vertical
-    (``auto``: the axis along which B is tallest, right for standing people)."""
+    ``A_to_B.png``, both shapes rendered side by side, labelled A and B, with the mesh axis
+    ``up`` vertical (``auto``: each shape's tallest axis, right for standing people; a pair
+    gives one per shape; :func:`shapecorr.evaluation.render.render_pair_png`)."""
     a, b = sc.load_mesh(path_a), sc.load_mesh(path_b)
     model = TrainedModel.load(model_path, device)
     with torch.inference_mode():
@@ -172,13 +173,12 @@ def match_files(
     colors_a = render.transfer_colors(m.a_to_b, colors_b)
     render.write_colored_ply(out / f"{name_a}.ply", a.vertices, a.faces, colors_a)
     render.write_colored_ply(out / f"{name_b}.ply", b.vertices, b.faces, colors_b)
-    if up == "auto":
-        up = "xyz"[int(np.argmax(np.ptp(b.vertices, axis=0)))]
     render.render_pair_png(
         out / f"{name_a}_to_{name_b}.png",
         (a.vertices, a.faces, colors_a),
         (b.vertices, b.faces, colors_b),
         title=f"{name_a} → {name_b}: same colour = corresponding points",
+        labels=(f"A: {name_a}", f"B: {name_b}"),
         up=up,
     )
     print(f"wrote {out}/{name_a}_to_{name_b}.{{txt,png}} and the coloured PLYs", file=sys.stderr)

@@ -3,8 +3,9 @@
 The reference shape is coloured smoothly by its own position (normalised coordinates in its
 principal-axis frame, so the colour changes along the body), and the query shape takes the
 colour of the reference vertex it is matched to: a good map shows the same colours in the
-same places on both. Output is a coloured PLY per shape and a side-by-side PNG drawn with
-matplotlib's Agg renderer, flat-shaded by each face's normal.
+same places on both. Output is a coloured PLY per shape and a side-by-side PNG, labelled A
+and B, drawn with matplotlib's Agg renderer: an orthographic view of each shape with its own
+up axis, faces painted far to near and flat-shaded by their normals.
 """
 
 from __future__ import annotations
@@ -113,17 +114,117 @@ def write_colored_ply(path: str | Path, vertices, faces, colors) -> None:
     write_atomic_bytes(Path(path), mesh.export(file_type="ply"))
 
 
-def _shaded_polygons(v, f, colors, light):
-    """(F, 3, 3) triangle corners and (F, 4) RGBA face colours = mean vertex colour times a
-    two-sided Lambert factor for a light from the camera."""
-    tri = v[f]
+def up_axis(vertices) -> str:
+    """The mesh axis (``"x"``, ``"y"`` or ``"z"``) along which a shape is tallest: the axis
+    to draw vertically for a standing figure (FAUST and TOSCA scans are y-up, many meshes
+    z-up)."""
+    v = _check_vertices("vertices", vertices)
+    return "xyz"[int(np.argmax(np.ptp(v, axis=0)))]
+
+
+def _up_axes(up, shapes) -> tuple[str, str]:
+    """One up axis per shape from ``up``: an axis, ``"auto"`` (:func:`up_axis` of each
+    shape) or a pair of those."""
+    pair = (up, up) if isinstance(up, str) else tuple(up)
+    if len(pair) != 2 or any(u not in (*_UP, "auto") for u in pair):
+        raise ValueError(f"up must be auto, one of {sorted(_UP)} or a pair of them, got {up!r}")
+    return tuple(up_axis(s[0]) if u == "auto" else u for u, s in zip(pair, shapes, strict=True))
+
+
+def _camera(elev: float, azim: float) -> np.ndarray:
+    """(3, 3) rows: screen right, screen up, and the direction towards the camera, in the
+    frame where z is up (matplotlib's ``elev``/``azim`` convention, degrees)."""
+    e, a = np.radians(elev), np.radians(azim)
+    toward = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    right = np.array([-np.sin(a), np.cos(a), 0.0])
+    return np.stack([right, np.cross(toward, right), toward])
+
+
+def project(vertices, up: str, elev: float = 10.0, azim: float = -90.0) -> np.ndarray:
+    """(V, 3) screen coordinates of a shape seen with mesh axis ``up`` vertical: x right,
+    y up, and depth (larger is nearer the camera), orthographic, centred on the bounding box
+    of the screen x and y."""
+    v = _check_vertices("vertices", vertices)
+    if up not in _UP:
+        raise ValueError(f"up must be one of {sorted(_UP)}, got {up!r}")
+    p = v @ _UP[up].T @ _camera(elev, azim).T
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    return p - np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0])
+
+
+def _shaded_polygons(p, f, colors):
+    """(F, 3, 2) screen triangles drawn far to near (painter's order) and (F, 4) RGBA face
+    colours: mean vertex colour times a two-sided Lambert factor for a light at the
+    camera."""
+    tri = p[f]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    shade = 0.35 + 0.65 * np.abs(n @ light)
+    shade = 0.35 + 0.65 * np.abs(n[:, 2])  # the camera looks along the screen's depth axis
     rgb = colors[:, :3].astype(np.float64)[f].mean(axis=1) / 255.0
     rgba = np.ones((len(f), 4))
     rgba[:, :3] = np.clip(rgb * shade[:, None], 0, 1)
-    return tri, rgba
+    order = np.argsort(tri[:, :, 2].mean(axis=1), kind="stable")
+    return tri[order, :, :2], rgba[order]
+
+
+#: Figure space kept free around the drawings (fraction of the figure), and above them for
+#: the title and the panel labels.
+_MARGIN = 0.03
+_TITLE_SPACE = 0.07
+_LABEL_SPACE = 0.06
+
+
+def pair_figure(
+    shape_a: tuple,
+    shape_b: tuple,
+    title: str = "",
+    *,
+    labels: tuple[str, str] = ("A", "B"),
+    up="auto",
+    elev: float = 10.0,
+    azim: float = -90.0,
+    size: tuple[float, float] = (9.0, 6.0),
+    dpi: int = 100,
+):
+    """The matplotlib Figure of :func:`render_pair_png`: two panels, each with its label
+    above it, each shape drawn whole (every projected vertex inside its panel) at one scale
+    common to both, aspect kept."""
+    from matplotlib.collections import PolyCollection
+    from matplotlib.figure import Figure  # no pyplot: no global figure state, Agg canvas
+
+    shapes = []
+    for name, s in (("shape_a", shape_a), ("shape_b", shape_b)):
+        if len(s) != 3:
+            raise ValueError(f"{name} must be (vertices, faces, colors)")
+        v = _check_vertices(f"{name} vertices", s[0])
+        f = _check_faces(f"{name} faces", s[1], len(v))
+        shapes.append((v, f, _check_colors(f"{name} colors", s[2], len(v))))
+    ups = _up_axes(up, shapes)
+    projected = [project(v, u, elev, azim) for (v, _, _), u in zip(shapes, ups, strict=True)]
+    # One scale for both: the larger half-width and half-height of the two drawings.
+    half = np.max([np.ptp(p[:, :2], axis=0) / 2 for p in projected], axis=0)
+    half = np.maximum(half, 1e-9 * max(half.max(), 1e-300))
+
+    fig = Figure(figsize=size, dpi=dpi)
+    top = 1 - (_TITLE_SPACE if title else 0) - _LABEL_SPACE
+    panel_w, panel_h = 0.5 - 2 * _MARGIN, top - 2 * _MARGIN
+    # Panel size in inches; data limits that fit the drawing with equal aspect.
+    width_in, height_in = panel_w * size[0], panel_h * size[1]
+    scale = min(width_in / (2 * half[0]), height_in / (2 * half[1]))
+    xlim, ylim = width_in / (2 * scale), height_in / (2 * scale)
+    for k, ((_, f, c), p, label) in enumerate(zip(shapes, projected, labels, strict=True)):
+        ax = fig.add_axes((k * 0.5 + _MARGIN, _MARGIN, panel_w, panel_h))
+        tri, rgba = _shaded_polygons(p, f, c)
+        poly = PolyCollection(tri, facecolors=rgba, edgecolors="none", linewidths=0)
+        poly.set_antialiased(False)  # antialiased edges leave light seams between faces
+        ax.add_collection(poly)
+        ax.set_xlim(-xlim, xlim)
+        ax.set_ylim(-ylim, ylim)
+        ax.set_axis_off()
+        fig.text(k * 0.5 + 0.25, top + _LABEL_SPACE / 3, label, ha="center", fontsize=14)
+    if title:
+        fig.suptitle(title, y=1 - _TITLE_SPACE / 4, va="top")
+    return fig
 
 
 def render_pair_png(
@@ -132,7 +233,8 @@ def render_pair_png(
     shape_b: tuple,
     title: str = "",
     *,
-    up: str = "y",
+    labels: tuple[str, str] = ("A", "B"),
+    up="auto",
     elev: float = 10.0,
     azim: float = -90.0,
     size: tuple[float, float] = (9.0, 6.0),
@@ -141,47 +243,16 @@ def render_pair_png(
     """Draw two coloured meshes side by side, from the same viewpoint, to a PNG (atomic).
 
     shape_a, shape_b: ``(vertices (V, 3) float, faces (F, 3) int, colors (V, 3|4) uint8)``.
-    ``up`` is the mesh axis drawn vertically (FAUST and TOSCA scans: ``"y"``); ``elev`` and
-    ``azim`` (degrees) are matplotlib's view angles. Both shapes are centred and drawn at one
-    common scale with equal aspect, axes hidden. About 1-2 s for two 7k-vertex meshes.
+    ``labels`` are written above the panels. ``up`` is the mesh axis drawn vertically:
+    ``"x"``, ``"y"`` (FAUST and TOSCA scans), ``"z"``, ``"auto"`` (each shape's tallest axis,
+    :func:`up_axis`), or a pair, one per shape. ``elev`` and ``azim`` (degrees) are the view
+    angles as matplotlib's. Both shapes are centred and drawn whole, at one common scale with
+    equal aspect (an orthographic view, faces painted far to near, flat-shaded by their
+    normals), axes hidden.
     """
-    from matplotlib.figure import Figure  # no pyplot: no global figure state, Agg canvas
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    if up not in _UP:
-        raise ValueError(f"up must be one of {sorted(_UP)}, got {up!r}")
-    rot = _UP[up]
-    shapes = []
-    for name, s in (("shape_a", shape_a), ("shape_b", shape_b)):
-        if len(s) != 3:
-            raise ValueError(f"{name} must be (vertices, faces, colors)")
-        v = _check_vertices(f"{name} vertices", s[0])
-        f = _check_faces(f"{name} faces", s[1], len(v))
-        c = _check_colors(f"{name} colors", s[2], len(v))
-        v = v @ rot.T
-        lo, hi = v.min(axis=0), v.max(axis=0)
-        shapes.append((v - (lo + hi) / 2, f, c, hi - lo))
-    half = np.maximum(shapes[0][3], shapes[1][3]) / 2
-    half = np.maximum(half, 1e-3 * half.max())
-    e, a = np.radians(elev), np.radians(azim)
-    light = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-
-    fig = Figure(figsize=size, dpi=dpi)
-    for k, (v, f, c, _) in enumerate(shapes):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        tri, rgba = _shaded_polygons(v, f, c, light)
-        poly = Poly3DCollection(tri, facecolors=rgba, edgecolors="none", linewidths=0)
-        poly.set_antialiased(False)  # antialiased edges leave light seams between faces
-        ax.add_collection3d(poly)
-        ax.set_xlim(-half[0], half[0])
-        ax.set_ylim(-half[1], half[1])
-        ax.set_zlim(-half[2], half[2])
-        ax.set_box_aspect(tuple(half), zoom=1.35)  # the default leaves wide margins
-        ax.view_init(elev=elev, azim=azim)
-        ax.set_axis_off()
-    if title:
-        fig.suptitle(title)
-    fig.subplots_adjust(left=0, right=1, bottom=0, top=0.93 if title else 1, wspace=0)
+    fig = pair_figure(
+        shape_a, shape_b, title, labels=labels, up=up, elev=elev, azim=azim, size=size, dpi=dpi
+    )
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     write_atomic_bytes(Path(path), buf.getvalue())

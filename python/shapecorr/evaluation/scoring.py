@@ -32,6 +32,15 @@ def reference_mesh(cache_dir: str | os.PathLike) -> sc.Mesh:
     return sc.Mesh(*cache.read_reference(cache_dir))
 
 
+def curve_title(label: str, summary: dict, cache_dir: str | os.PathLike) -> str:
+    """The title of an evaluation's curve plot: what was scored (the model file, or the
+    baseline) and on which shapes, e.g. ``runs/full/model.pt: test shapes of cache/faust``."""
+    what = summary.get("model") or (f"{label} baseline" if summary.get("baseline") else label)
+    split = summary.get("split")
+    shapes = f"{split} shapes" if split else "all shapes"
+    return f"{what}: {shapes} of {cache_dir}"
+
+
 def write_evaluation(
     predictions: dict[str, tuple[np.ndarray, np.ndarray]],
     cache_dir: str | os.PathLike,
@@ -61,12 +70,12 @@ def write_evaluation(
         **summary,
         **provenance.stamp(command),
     }
+    title = curve_title(label, summary, cache_dir)
     for normaliser in NORMALISERS:
         ev = metrics.evaluate(predictions, geodesics, normaliser)
         results[normaliser] = ev
         summary[normaliser] = ev.to_dict()
         ev.to_csv(out / f"curve_{normaliser}.csv")
-        split = summary.get("split")
-        metrics.plot_curves({label: ev}, out / f"curve_{normaliser}.png", title=f"{label}, {split}")
+        metrics.plot_curves({label: ev}, out / f"curve_{normaliser}.png", title=title)
     atomic.write_atomic_bytes(out / "evaluation.json", json.dumps(summary, indent=1).encode())
     return results
