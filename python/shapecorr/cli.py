@@ -1,24 +1,31 @@
-"""The ``shapecorr`` command: a thin shell over the library.
+"""The ``shapecorr`` command: a thin shell over the library. Each command parses its
+arguments and calls one public function that a notebook can call as well.
 
-    shapecorr precompute [DATASET] [--out CACHE] [--descriptors gv,hks,shot] [--radius 0.01]
+    shapecorr precompute [DATASET] [--out CACHE] [--preset best|thesis] [--radius R]
+                         [--interpolation soft|barycentric|toolbox] [--descriptors gv,hks,shot]
                          [--gv-basis 150] [--jobs N] [--shard K/N] [--threads T]
                          [--gv-range-from CACHE]
     shapecorr train [--cache CACHE] [--config NAME|FILE] [--out RUN] [--epochs N] [--resume]
     shapecorr evaluate --model RUN/model.pt [--cache CACHE] [--split test|train|all]
     shapecorr match A B --model RUN/model.pt [--out DIR]
+    shapecorr export [DATASET] [--out DIR]
     shapecorr baseline fmap|forest|blended [--cache CACHE] [--out DIR]
     shapecorr experiment ID|TABLE [--epochs N]; shapecorr report [--results docs/results]
+    shapecorr --version
 
 DATASET is ``synthetic`` (the default, generated, no download), ``faust``, ``faust_random``
 (the thesis's random 80/20 split), ``faust_5k``, ``tosca``, ``tosca_mixed``, ``tosca_horses``,
-``scape`` (read from ``$SHAPECORR_DATA`` or ``../shared/data``), or a folder of meshes. Every
-command defaults to the synthetic dataset and its cache ``cache/synthetic``.
+``scape`` (read from ``$SHAPECORR_DATA`` or ``../shared/data``; docs/data.md), or a folder of
+meshes. Every command defaults to the synthetic dataset and its cache ``cache/synthetic``.
+Precompute defaults to the best settings measured (``--preset best``); ``--preset thesis``
+gives the thesis's (:data:`shapecorr.cache.PRESETS`).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.metadata
 import os
 import sys
 from pathlib import Path
@@ -57,13 +64,24 @@ def _shard(text: str) -> tuple[int, int]:
 TORCH_COMMANDS = ("train", "evaluate", "match", "experiment")
 
 
-def precompute_command(ns: argparse.Namespace) -> int:
+def _precompute(dataset: str, out: Path, config: cache.PrecomputeConfig, **options) -> int:
+    """:func:`shapecorr.cache.driver.precompute`, its report printed; 1 if a shape failed."""
     from shapecorr.cache.driver import precompute
 
+    try:
+        report = precompute(dataset, out, config, **options)
+    except (ValueError, FileNotFoundError) as e:
+        raise SystemExit(str(e)) from None
+    print(report.summary())
+    return 0 if report.ok else 1
+
+
+def precompute_command(ns: argparse.Namespace) -> int:
     load_dataset(ns.dataset)  # an unknown name or an empty folder: one line, no traceback
     out = Path(ns.out or Path("cache") / Path(ns.dataset).name)
     try:
-        config = cache.PrecomputeConfig(
+        config = cache.PrecomputeConfig.preset(
+            ns.preset,
             descriptors=tuple(d for d in ns.descriptors.split(",") if d),
             n_eigen=ns.eigen,
             gv_basis=ns.gv_basis,
@@ -71,19 +89,17 @@ def precompute_command(ns: argparse.Namespace) -> int:
             interpolation=ns.interpolation,
             spectral_scale=ns.spectral_scale,
         )
-        report = precompute(
-            ns.dataset,
-            out,
-            config,
-            jobs=ns.jobs,
-            shard=ns.shard,
-            threads=ns.threads,
-            gv_range_from=ns.gv_range_from,
-        )
-    except (ValueError, FileNotFoundError) as e:
+    except ValueError as e:
         raise SystemExit(str(e)) from None
-    print(report.summary())
-    return 0 if report.ok else 1
+    return _precompute(
+        ns.dataset,
+        out,
+        config,
+        jobs=ns.jobs,
+        shard=ns.shard,
+        threads=ns.threads,
+        gv_range_from=ns.gv_range_from,
+    )
 
 
 def _log(message: str) -> None:
@@ -102,7 +118,8 @@ def train_command(ns: argparse.Namespace) -> int:
     cache_dir = Path(ns.cache)
     if ns.cache == DEFAULT_CACHE and int(os.environ.get("RANK", "0")) == 0:
         # The built-in default: (finish) precomputing it; files already written are skipped.
-        code = main(["precompute", "synthetic", "--out", str(cache_dir), "--jobs", "2"])
+        config = cache.PrecomputeConfig.preset(DEFAULT_PRESET)
+        code = _precompute("synthetic", cache_dir, config, jobs=2)
         if code:
             return code
     elif not cache.CacheDir(cache_dir).has_samples():
@@ -239,75 +256,187 @@ def report_command(ns: argparse.Namespace) -> int:
 def match_command(ns: argparse.Namespace) -> int:
     from shapecorr.evaluation import predict
 
-    predict.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device, up=ns.up)
+    try:
+        predict.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device, up=ns.up)
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"shapecorr match: {e}") from None
     return 0
 
 
+def export_command(ns: argparse.Namespace) -> int:
+    from shapecorr.data import export
+
+    out = Path(ns.out or Path("meshes") / Path(ns.dataset).name)
+    try:
+        written = export.export_dataset(ns.dataset, out)
+    except KeyError as e:
+        raise SystemExit(e.args[0]) from None
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(str(e)) from None
+    print(
+        f"{len(written)} meshes (PLY, with NAME.labels.txt) in {out}; try "
+        f"`shapecorr match {written[0]} {written[-1]} --model RUN/model.pt`"
+    )
+    return 0
+
+
+def _up(text: str) -> str | tuple[str, str]:
+    """``--up``: one axis (or ``auto``) for both shapes, or ``A,B``, one per shape."""
+    axes = ("auto", "x", "y", "z")
+    parts = text.split(",")
+    if len(parts) > 2 or any(p not in axes for p in parts):
+        raise argparse.ArgumentTypeError(
+            f"--up takes auto, x, y, z or two of them as A,B: {text!r}"
+        )
+    return parts[0] if len(parts) == 1 else (parts[0], parts[1])
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("shapecorr")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree, not installed
+        return "unknown (not installed)"
+
+
+class HelpWithDefaults(argparse.HelpFormatter):
+    """Every option's help ends with its default, ``(default: …)``, unless its text already
+    says it (an option whose default is computed, such as ``--out``, says it in words); a
+    flag's default is ``off``."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default is argparse.SUPPRESS or "(default" in text:
+            return text
+        if action.required or (not action.option_strings and action.nargs not in ("?", "*")):
+            return text  # a required option or positional has no default
+        if isinstance(action, argparse._StoreTrueAction):
+            return f"{text} (default: off)"
+        return f"{text} (default: %(default)s)"
+
+
 DEFAULT_CACHE = "cache/synthetic"
+DEVICE_HELP = "auto (CUDA when present), cpu, cuda, cuda:1"
+#: The precompute preset of the built-in default job (``shapecorr train`` with no --cache).
+DEFAULT_PRESET = "best"
 
 
-def main(argv: list[str] | None = None) -> int:
-    prefer_huge_pages()
+def _preset_default(field: str) -> str:
+    """ "(default: the preset's: 0.02 best, 0.01 thesis)" for a field of the presets."""
+    values = ", ".join(
+        f"{v[field]:g} {name}" if isinstance(v[field], float) else f"{v[field]} {name}"
+        for name, v in cache.PRESETS.items()
+    )
+    return f"(default: the preset's: {values})"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``shapecorr`` argument parser, every command's options with their defaults."""
     parser = argparse.ArgumentParser(
         prog="shapecorr",
         description="Dense correspondence between deformable 3D shapes with geodesic CNNs.",
+        formatter_class=HelpWithDefaults,
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     commands = parser.add_subparsers(dest="command", required=True)
-    p = commands.add_parser("precompute", help="descriptors, patch operators and labels per shape")
+
+    def command(name: str, help: str) -> argparse.ArgumentParser:
+        return commands.add_parser(name, help=help, formatter_class=HelpWithDefaults)
+
+    p = command("precompute", "descriptors, patch operators and labels per shape")
     p.add_argument(
         "dataset",
         nargs="?",
         default="synthetic",
-        help="synthetic (default), faust, faust_random, faust_5k, tosca, tosca_mixed, "
-        "tosca_horses, scape, or a folder",
+        help="synthetic, faust, faust_random, faust_5k, tosca, tosca_mixed, tosca_horses, "
+        "scape (read from $SHAPECORR_DATA, docs/data.md), or a folder of meshes",
     )
     p.add_argument("--out", default=None, help="cache folder (default: cache/DATASET)")
     p.add_argument(
         "--gv-range-from",
         default=None,
         metavar="CACHE",
-        help="reuse the geometry-vector range fitted for the training cache CACHE",
+        help="reuse the geometry-vector range fitted for the training cache CACHE (default: "
+        "fit it on this dataset's training shapes)",
+    )
+    p.add_argument(
+        "--preset",
+        default="best",
+        choices=sorted(cache.PRESETS),
+        help="named settings (shapecorr.cache.PRESETS): best, the best measured on FAUST (the "
+        "toolbox's patch operator at 2 %%); thesis, the thesis's (soft weights at 1 %%); "
+        "--radius, --interpolation and --gv-basis override it",
     )
     p.add_argument("--descriptors", default="gv,hks,shot", help="comma-separated: gv,hks,wks,shot")
-    p.add_argument("--radius", type=float, default=0.01, help="patch radius / geodesic diameter")
+    p.add_argument(
+        "--radius",
+        type=float,
+        default=None,
+        help=f"patch radius / geodesic diameter {_preset_default('radius')}",
+    )
     p.add_argument("--eigen", type=int, default=300, help="Laplace–Beltrami eigenpairs")
     p.add_argument(
         "--gv-basis",
         type=int,
-        default=150,
-        help="B-splines (dimensions) of the geometry vector, spanning the eigenvalue range",
+        default=None,
+        help="B-splines (dimensions) of the geometry vector, spanning the eigenvalue range "
+        + _preset_default("gv_basis"),
     )
     p.add_argument(
         "--interpolation",
-        default="soft",
+        default=None,
         choices=["soft", "barycentric", "toolbox"],
-        help="patch operator weights (docs/geometry.md); toolbox: Masci et al.'s original",
+        help="patch operator weights (docs/geometry.md); toolbox: Masci et al.'s original "
+        + _preset_default("interpolation"),
     )
     p.add_argument(
         "--spectral-scale",
         default="area",
         choices=["area", "diameter"],
-        help="scale shapes to unit area (default) or unit geodesic diameter for gv/HKS/WKS",
+        help="scale shapes to unit area or unit geodesic diameter for gv/HKS/WKS",
     )
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
-    p.add_argument("--shard", type=_shard, default=(0, 1), help="K/N: this machine's share")
-    p.add_argument("--threads", type=int, default=None, help="threads per worker (Rust)")
+    p.add_argument(
+        "--shard", type=_shard, default=(0, 1), help="K/N: this machine's share (default: 0/1)"
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="threads per worker (Rust) (default: the cores shared between the workers)",
+    )
 
-    t = commands.add_parser("train", help="train a GC network on a precompute cache")
-    t.add_argument("--cache", default=DEFAULT_CACHE, help=f"cache folder (default {DEFAULT_CACHE})")
+    t = command("train", "train a GC network on a precompute cache")
+    t.add_argument(
+        "--cache",
+        default=DEFAULT_CACHE,
+        help=f"cache folder; the default {DEFAULT_CACHE} is precomputed first if need be "
+        f"(--preset {DEFAULT_PRESET}) (default: %(default)s)",
+    )
     t.add_argument("--config", default="synthetic", help="config file, or a name in configs/")
-    t.add_argument("--out", default=None, help="run folder (default runs/CONFIG)")
-    t.add_argument("--epochs", type=int, default=None, help="override the config's epochs")
-    t.add_argument("--seed", type=int, default=None, help="override the config's seed")
-    t.add_argument("--lr", type=float, default=None, help="override the config's learning rate")
-    t.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda, cuda:1")
+    t.add_argument("--out", default=None, help="run folder (default: runs/CONFIG)")
+    t.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help="override the config's epochs (default: the config's)",
+    )
+    t.add_argument(
+        "--seed", type=int, default=None, help="override the config's seed (default: the config's)"
+    )
+    t.add_argument(
+        "--lr",
+        type=float,
+        default=None,
+        help="override the config's learning rate (default: the config's)",
+    )
+    t.add_argument("--device", default="auto", help=DEVICE_HELP)
     t.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
     t.add_argument(
         "--precision",
         default="fp32",
         choices=["fp32", "bf16"],
-        help="training steps in float32 (default) or under bfloat16 autocast (1.27x on this "
-        "project's CPU with AVX-512 BF16; GPUs not measured); the test pass stays float32",
+        help="training steps in float32 or under bfloat16 autocast (faster where the CPU has "
+        "AVX-512 BF16: the train_step bench measures it); the test pass stays float32",
     )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument(
@@ -315,47 +444,49 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=8.0,
         metavar="GB",
-        help="memory for the spectral patch operators kept between steps (default 8 GB)",
+        help="memory in GB for the spectral patch operators kept between steps",
     )
     t.add_argument(
         "--operators-on-disk",
         action="store_true",
         help="hold no patch matrix beyond --operator-memory: read each from the cache while "
-        "the step before runs (same training, less memory; FAUST at 3 %%: 7.4 GB)",
+        "the step before runs (same training, less memory: the operators_on_disk bench)",
     )
 
-    e = commands.add_parser("evaluate", help="score a model by the Princeton protocol")
+    e = command("evaluate", "score a model by the Princeton protocol")
     e.add_argument("--model", required=True, help="RUN/model.pt (or last.pt)")
     e.add_argument("--cache", default=DEFAULT_CACHE, help="cache of the shapes to score")
-    e.add_argument("--split", default="test", choices=["test", "train", "all"])
-    e.add_argument("--out", default=None, help="results folder (default RUN/eval-CACHE)")
-    e.add_argument("--device", default="auto")
+    e.add_argument(
+        "--split", default="test", choices=["test", "train", "all"], help="shapes scored"
+    )
+    e.add_argument("--out", default=None, help="results folder (default: RUN/eval-CACHE)")
+    e.add_argument("--device", default="auto", help=DEVICE_HELP)
     e.add_argument(
         "--refine", action="store_true", help="refine each predicted map by ZoomOut (20 → 100)"
     )
     e.add_argument("--dataset", default=None, help="meshes for --refine (default: the cache's)")
 
-    b = commands.add_parser(
-        "baseline", help="functional maps, a random forest or blended maps, scored alike"
-    )
+    b = command("baseline", "functional maps, a random forest or blended maps, scored alike")
     b.add_argument("method", choices=["fmap", "forest", "blended"])
     b.add_argument("--cache", default=DEFAULT_CACHE, help="precompute cache (labels, reference)")
-    b.add_argument("--split", default="test", choices=["test", "train", "all"])
-    b.add_argument("--out", default=None, help="results folder (default runs/METHOD-CACHE)")
+    b.add_argument(
+        "--split", default="test", choices=["test", "train", "all"], help="shapes scored"
+    )
+    b.add_argument("--out", default=None, help="results folder (default: runs/METHOD-CACHE)")
     b.add_argument(
         "--dataset", default=None, help="meshes for fmap, blended (default: the cache's)"
     )
     b.add_argument("--trees", type=int, default=16, help="forest: number of trees")
     b.add_argument("--min-leaf", type=int, default=5, help="forest: minimum samples per leaf")
-    b.add_argument("--jobs", type=int, default=-1, help="forest: parallel jobs (default all)")
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--jobs", type=int, default=-1, help="forest: parallel jobs (-1: all cores)")
+    b.add_argument("--seed", type=int, default=0, help="forest, blended: random seed")
     b.add_argument(
         "--zoomout-samples",
         type=int,
         default=0,
-        help="fmap: source vertices per ZoomOut step (default 0: all; e.g. 5000 on TOSCA)",
+        help="fmap: source vertices per ZoomOut step (0: all; e.g. 5000 on TOSCA)",
     )
-    b.add_argument("--train-cache", default=None, help="forest: train here (default --cache)")
+    b.add_argument("--train-cache", default=None, help="forest: train here (default: the --cache)")
     b.add_argument(
         "--descriptors",
         nargs="+",
@@ -364,9 +495,14 @@ def main(argv: list[str] | None = None) -> int:
         help="forest: the cached descriptor blocks it trains on, e.g. gv hks (default: all)",
     )
 
-    x = commands.add_parser("experiment", help="run a thesis experiment (or a whole table)")
+    x = command("experiment", "run a thesis experiment (or a whole table)")
     x.add_argument("id", help="an experiment id (t4.1-full, …), a table (4.1 … 4.5, remesh), all")
-    x.add_argument("--epochs", type=int, default=None, help="train this many epochs (shortened)")
+    x.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help="train this many epochs, shortened (default: the configs')",
+    )
     x.add_argument("--results", default="docs/results", help="where the records go")
     x.add_argument("--list", action="store_true", help="print the commands, run nothing")
     x.add_argument(
@@ -375,20 +511,47 @@ def main(argv: list[str] | None = None) -> int:
         help="record the output of these commands run earlier by hand (runs/ID), run nothing",
     )
 
-    r = commands.add_parser("report", help="collect the recorded experiments into a report")
-    r.add_argument("--results", default="docs/results")
-    r.add_argument("--out", default=None, help="default: RESULTS/../results.md")
+    r = command("report", "collect the recorded experiments into a report")
+    r.add_argument("--results", default="docs/results", help="the records")
+    r.add_argument("--out", default=None, help="the report (default: RESULTS/../results.md)")
 
-    m = commands.add_parser("match", help="correspondence between two meshes with a model")
+    m = command("match", "correspondence between two meshes with a model")
     m.add_argument("a", help="mesh file A (PLY, OFF, OBJ)")
     m.add_argument("b", help="mesh file B")
     m.add_argument("--model", required=True, help="RUN/model.pt")
-    m.add_argument("--out", default="match", help="output folder (default ./match)")
+    m.add_argument("--out", default="match", help="output folder")
     m.add_argument(
-        "--up", default="auto", choices=["auto", "x", "y", "z"], help="vertical axis of the PNG"
+        "--up",
+        default="auto",
+        type=_up,
+        help="mesh axis drawn vertically in the PNG: x, y, z, or auto (each shape's tallest "
+        "axis); A,B gives one per shape, e.g. z,y",
     )
-    m.add_argument("--device", default="auto")
+    m.add_argument("--device", default="auto", help=DEVICE_HELP)
 
+    o = command(
+        "export",
+        "write a dataset's shapes as mesh files, e.g. the built-in synthetic ones to try "
+        "`shapecorr match` on",
+    )
+    o.add_argument(
+        "dataset",
+        nargs="?",
+        default="synthetic",
+        help="a dataset name, as for precompute; synthetic: the built-in figures, no download",
+    )
+    o.add_argument(
+        "--out",
+        default=None,
+        help="folder for NAME.ply and NAME.labels.txt (the reference vertex per vertex), a "
+        "dataset folder itself for `shapecorr precompute DIR` (default: meshes/DATASET)",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    prefer_huge_pages()
+    parser = build_parser()
     ns = parser.parse_args(argv)
     ns.command_line = "shapecorr " + " ".join(sys.argv[1:] if argv is None else argv)
     commands_by_name = {
@@ -399,6 +562,7 @@ def main(argv: list[str] | None = None) -> int:
         "baseline": baseline_command,
         "experiment": experiment_command,
         "report": report_command,
+        "export": export_command,
     }
     subnormals = contextlib.nullcontext()
     if ns.command in TORCH_COMMANDS:  # before torch starts its threads, which keep their mode

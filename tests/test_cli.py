@@ -1,0 +1,121 @@
+"""The command line as a shell: --version, every option's help with its default, the
+built-in default job calling the library, first-hour errors as one line."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from shapecorr import cache, cli
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (action,) = (a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(action.choices)
+
+
+def test_version_prints_the_package_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"shapecorr {importlib.metadata.version('shapecorr')}"
+
+
+def test_every_option_help_shows_its_default_once():
+    parser = cli.build_parser()
+    commands = _subparsers(parser)
+    assert {"precompute", "train", "evaluate", "match", "export", "baseline"} <= set(commands)
+    for name, sub in commands.items():
+        formatter = sub._get_formatter()
+        for action in sub._actions:
+            if isinstance(action, argparse._HelpAction) or action.required:
+                continue
+            if not action.option_strings and action.nargs not in ("?", "*"):
+                continue  # a required positional
+            assert action.help, f"{name} {action.dest}: no help"
+            text = formatter._expand_help(action)
+            assert text.count("(default") == 1, f"{name} {action.dest}: {text!r}"
+            assert "(default: None)" not in text, f"{name} {action.dest}: {text!r}"
+    text = commands["precompute"].format_help()
+    assert "(default: 300)" in text and "(default: best)" in text
+    assert "0.02 best, 0.01 thesis" in text  # from shapecorr.cache.PRESETS
+
+
+def test_help_holds_no_dated_measurement():
+    for sub in _subparsers(cli.build_parser()).values():
+        text = sub.format_help()
+        assert "1.27x" not in text and "GB)" not in text and "7.4" not in text
+
+
+def test_the_built_in_default_precomputes_through_the_library(monkeypatch, tmp_path):
+    from shapecorr.cache import driver, precompute
+    from shapecorr.training import loop
+
+    calls = []
+
+    def fake_precompute(dataset, out, config, **options):
+        calls.append((dataset, str(out), config, options))
+        return precompute.Report()
+
+    monkeypatch.setattr(driver, "precompute", fake_precompute)
+    monkeypatch.setattr(loop, "train_config", lambda *a, **k: None)
+    monkeypatch.setattr(cli, "main", None)  # no recursion into the command line
+    monkeypatch.chdir(tmp_path)
+    assert cli.train_command(cli.build_parser().parse_args(["train", "--quiet"])) == 0
+    assert calls == [
+        ("synthetic", cli.DEFAULT_CACHE, cache.PrecomputeConfig.preset(cli.DEFAULT_PRESET),
+         {"jobs": 2})
+    ]  # fmt: skip
+
+
+def test_precompute_takes_a_preset_and_explicit_flags_override_it(monkeypatch):
+    from shapecorr.cache import driver, precompute
+
+    seen = []
+    monkeypatch.setattr(cli, "load_dataset", lambda name: None)
+    monkeypatch.setattr(
+        driver, "precompute", lambda d, o, config, **k: seen.append(config) or precompute.Report()
+    )
+    for argv in ([], ["--preset", "thesis"], ["--preset", "thesis", "--radius", "0.03"],
+                 ["--interpolation", "soft"]):  # fmt: skip
+        assert cli.main(["precompute", "synthetic", "--out", "unused", *argv]) == 0
+    assert [(c.interpolation, c.radius) for c in seen] == [
+        ("toolbox", 0.02),
+        ("soft", 0.01),
+        ("soft", 0.03),
+        ("soft", 0.02),
+    ]
+    assert seen[0] == cache.PrecomputeConfig()
+
+
+def test_a_missing_benchmark_stops_with_one_line_naming_shapecorr_data(tmp_path):
+    env = {**os.environ, "SHAPECORR_DATA": str(tmp_path / "nowhere")}
+    code = "from shapecorr import cli; raise SystemExit(cli.main(['precompute', 'faust']))"
+    run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert run.returncode == 1
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in run.stderr
+    assert "$SHAPECORR_DATA" in lines[0] and str(tmp_path / "nowhere") in lines[0]
+    assert "tr_reg_000.ply … tr_reg_099.ply" in lines[0] and "docs/data.md" in lines[0]
+
+
+def test_export_writes_the_dataset_through_the_library(monkeypatch, tmp_path, capsys):
+    from shapecorr.data import export
+
+    calls = []
+    monkeypatch.setattr(
+        export, "export_dataset", lambda d, out: calls.append((d, out)) or [out / "a.ply"]
+    )
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["export"]) == 0
+    assert calls == [("synthetic", Path("meshes") / "synthetic")]
+    assert "shapecorr match" in capsys.readouterr().out
+    monkeypatch.undo()
+    with pytest.raises(SystemExit, match="unknown dataset"):
+        cli.main(["export", "nowhere", "--out", str(tmp_path / "x")])
