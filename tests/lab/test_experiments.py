@@ -156,7 +156,7 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
     monkeypatch.chdir(tmp_path)  # no cache here: the commands start with the precompute
     exp = experiments.Experiment("x", "4.1", "r", "train", None, config="full", radius=0.03)
     pre, train, evaluate = experiments.commands(exp, epochs=2)
-    assert pre == "precompute faust --out cache/faust_r3 --jobs 2 --radius 0.03".split()
+    assert pre == "precompute faust --out cache/faust_r3 --jobs 2 --preset thesis --radius 0.03".split()
     assert train[train.index("--cache") + 1] == "cache/faust_r3"
     assert train[train.index("--out") + 1] == "runs/faust_r3-full"
     assert evaluate[evaluate.index("--model") + 1] == "runs/faust_r3-full/model.pt"
@@ -167,7 +167,7 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
     assert (
         pre_test
         == (
-            "precompute faust_5k --out cache/faust_5k_r3 --jobs 2 --radius 0.03 "
+            "precompute faust_5k --out cache/faust_5k_r3 --jobs 2 --preset thesis --radius 0.03 "
             "--gv-range-from cache/faust_r3"
         ).split()
     )
@@ -184,7 +184,7 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
     # Likewise a geometry vector of other width: a cache of its own, the flag passed on.
     wide = experiments.Experiment("z", "4.5", "r", "forest", None, dataset="tosca", gv_basis=50)
     assert experiments.commands(wide)[0] == (
-        "precompute tosca --out cache/tosca_gv50 --jobs 2 --gv-basis 50".split()
+        "precompute tosca --out cache/tosca_gv50 --jobs 2 --preset thesis --gv-basis 50".split()
     )
 
 

@@ -42,7 +42,7 @@ except ModuleNotFoundError:  # Python < 3.11
 
 #: The thesis's precompute settings (soft weights, radius 1 % of the geodesic diameter, 150
 #: splines), which a row changes only where it says so (:meth:`Experiment.precompute_config`).
-THESIS_PRECOMPUTE = cache.PrecomputeConfig(radius=0.01, interpolation="soft", gv_basis=150)
+THESIS_PRECOMPUTE = cache.PrecomputeConfig.preset("thesis")
 
 FAUST_TEST = "FAUST registrations, 80 train / 20 test, reference tr_reg_000"
 
@@ -193,8 +193,11 @@ class Experiment:
         return options
 
     def precompute(self, dataset: str, jobs: int) -> list[str]:
-        """The precompute command line of ``dataset`` for this row (without extra options)."""
+        """The precompute command line of ``dataset`` for this row (without extra options):
+        the thesis's preset, which the row changes only where it says so (the command line's
+        own default is another, the best measured)."""
         out = ["--out", f"cache/{self.cache_name(dataset)}", "--jobs", str(jobs)]
+        out += ["--preset", "thesis"]
         radius = [] if self.radius is None else ["--radius", f"{self.radius:g}"]
         gv = [] if self.gv_basis is None else ["--gv-basis", str(self.gv_basis)]
         weights = [] if self.interpolation is None else ["--interpolation", self.interpolation]

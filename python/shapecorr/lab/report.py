@@ -179,7 +179,10 @@ def render(
         "",
         "- Runs marked **shortened** stopped before the configured epochs (CPU only); their "
         "numbers are not comparable with the thesis's 100-epoch runs.",
-        "- Reproduce any row with the command in its `run.json`, or `shapecorr experiment ID`.",
+        "- Reproduce any row with `shapecorr experiment ID`, or with the commands in its "
+        "`run.json`. Those recorded before `shapecorr precompute` took `--preset` ran when its "
+        "defaults were the thesis's (soft operator, radius 1 %): add `--preset thesis` to their "
+        "precompute commands, which `shapecorr experiment` now does itself.",
         "- Rows marked *spectra at unit diameter* were precomputed before cache format 4, "
         "with every shape scaled to unit geodesic diameter for its geometry vector and HKS; "
         "since then shapes are scaled to unit area, which keeps the descriptors of one "
