@@ -156,7 +156,10 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
     monkeypatch.chdir(tmp_path)  # no cache here: the commands start with the precompute
     exp = experiments.Experiment("x", "4.1", "r", "train", None, config="full", radius=0.03)
     pre, train, evaluate = experiments.commands(exp, epochs=2)
-    assert pre == "precompute faust --out cache/faust_r3 --jobs 2 --preset thesis --radius 0.03".split()
+    assert (
+        pre
+        == "precompute faust --out cache/faust_r3 --jobs 2 --preset thesis --radius 0.03".split()
+    )
     assert train[train.index("--cache") + 1] == "cache/faust_r3"
     assert train[train.index("--out") + 1] == "runs/faust_r3-full"
     assert evaluate[evaluate.index("--model") + 1] == "runs/faust_r3-full/model.pt"
@@ -219,3 +222,23 @@ def test_a_shortened_ablation_is_set_beside_the_complete_model_after_as_many_epo
     gv50 = experiments.Experiment("z", "4.3", "r", "train", None, "gc1", gv_basis=50)
     assert experiments.complete_model(gv50) is None
     assert report._complete_model_at_same_epochs(gv50, result(2), tmp_path) == ""
+
+
+def test_a_thesis_row_refuses_a_cache_filled_with_the_default_operator(tmp_path, monkeypatch):
+    # `shapecorr precompute faust --out cache/faust` (the best preset) where t4.1-full, a
+    # thesis row, keeps its soft operator: planning the row stops rather than train on it
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "cache" / "faust").mkdir(parents=True)
+    meta = {"config": {"descriptors": ["gv", "hks", "shot"], "interpolation": "toolbox"}}
+    atomic.write_atomic_arrays(
+        tmp_path / "cache" / "faust" / "a-0.npz", {"meta": np.array(json.dumps(meta))}
+    )
+    with pytest.raises(ValueError, match="toolbox patch operator, t4.1-full needs the soft"):
+        experiments.commands(experiments.select("t4.1-full")[0])
+    best = experiments.select("default-synthetic")[0]
+    assert experiments.commands(best)[0][:4] == [
+        "precompute",
+        "synthetic",
+        "--out",
+        "cache/synthetic_best",
+    ]

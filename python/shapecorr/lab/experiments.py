@@ -73,7 +73,10 @@ class Experiment:
     caches of its own (``cache/faust_r3`` for 3 %, and likewise for test_dataset); gv_basis:
     the geometry vector's B-splines where they are not the thesis's 150 (``…_gv50``);
     interpolation: the patch operator's weights where they are not ``soft`` (``…_toolbox``);
-    options: the baseline's options (:data:`BASELINE_OPTIONS`), e.g. ``{"trees": 8}``.
+    options: the baseline's options (:data:`BASELINE_OPTIONS`), e.g. ``{"trees": 8}``;
+    preset: the precompute preset the row starts from (:data:`shapecorr.cache.PRESETS`):
+    ``thesis`` for the thesis's tables, ``best`` (caches ``…_best``) for rows that measure
+    the command line's defaults.
     """
 
     id: str
@@ -91,6 +94,7 @@ class Experiment:
     radius: float | None = None
     gv_basis: int | None = None
     interpolation: str | None = None
+    preset: str = "thesis"
     # The thesis's Table 4.5 protocol: the row is the mean over ``test_sets`` test sets
     # (datasets.TOSCA_TEST_SETS) × ``repeats`` runs with seeds seed, seed + 1, …
     test_sets: int = 1
@@ -103,6 +107,10 @@ class Experiment:
             raise ValueError(f"{self.id}: a repeated row scores its own test sets only")
         if self.repeats > 1 and self.method in ("fmap", "blended"):
             raise ValueError(f"{self.id}: {self.method} has no seed to repeat with")
+        if self.preset not in cache.PRESETS:
+            raise ValueError(
+                f"{self.id}: preset {self.preset!r} is not one of {list(cache.PRESETS)}"
+            )
         if self.method not in ("train", "fmap", "forest", "blended"):
             raise ValueError(
                 f"{self.id}: method {self.method!r} is not train, fmap, forest, blended"
@@ -146,20 +154,21 @@ class Experiment:
         radius = "" if self.radius is None else f"_r{self.radius * 100:g}"
         gv = "" if self.gv_basis is None else f"_gv{self.gv_basis}"
         weights = "" if self.interpolation is None else f"_{self.interpolation}"
-        return dataset + radius + gv + weights
+        preset = "" if self.preset == "thesis" else f"_{self.preset}"
+        return dataset + radius + gv + weights + preset
 
     def precompute_config(self, spectral_scale: str | None = None) -> cache.PrecomputeConfig:
-        """The settings this row precomputes with: the thesis's (:data:`THESIS_PRECOMPUTE`)
-        but for its radius, geometry-vector basis and patch weights."""
+        """The settings this row precomputes with: its preset's (the thesis's,
+        :data:`THESIS_PRECOMPUTE`, unless it says otherwise) but for its radius,
+        geometry-vector basis and patch weights."""
         changed = {
             "radius": self.radius,
             "gv_basis": self.gv_basis,
             "interpolation": self.interpolation,
             "spectral_scale": spectral_scale,
         }
-        return dataclasses.replace(
-            THESIS_PRECOMPUTE, **{k: v for k, v in changed.items() if v is not None}
-        )
+        base = cache.PrecomputeConfig.preset(self.preset)
+        return dataclasses.replace(base, **{k: v for k, v in changed.items() if v is not None})
 
     def baseline_argv(self) -> list[str]:
         """The row's baseline options as ``shapecorr baseline`` takes them (``--descriptors
@@ -197,7 +206,7 @@ class Experiment:
         the thesis's preset, which the row changes only where it says so (the command line's
         own default is another, the best measured)."""
         out = ["--out", f"cache/{self.cache_name(dataset)}", "--jobs", str(jobs)]
-        out += ["--preset", "thesis"]
+        out += ["--preset", self.preset]
         radius = [] if self.radius is None else ["--radius", f"{self.radius:g}"]
         gv = [] if self.gv_basis is None else ["--gv-basis", str(self.gv_basis)]
         weights = [] if self.interpolation is None else ["--interpolation", self.interpolation]
@@ -220,6 +229,7 @@ _FILE_KEYS = {
     "radius": (float,),
     "gv_basis": (int,),
     "interpolation": (str,),
+    "preset": (str,),
     "test_sets": (int,),
     "repeats": (int,),
 }
@@ -453,6 +463,22 @@ def _precompute_step(
     return Step(argv, call)
 
 
+def _check_cache(exp: Experiment, cache_dir: str) -> None:
+    """Refuse a filled cache folder whose patch operator is not of the kind ``exp`` needs:
+    ``shapecorr precompute faust --out cache/faust`` with the command line's defaults (the
+    toolbox operator) fills the folder a thesis row expects its soft operator in, and it
+    would be trained on as it is. Other settings may differ (small test caches do)."""
+    folder = CacheDir(cache_dir)
+    if not folder.has_samples():
+        return
+    have, want = folder.config().interpolation, exp.precompute_config().interpolation
+    if have != want:
+        raise ValueError(
+            f"{cache_dir} holds shapes precomputed with the {have} patch operator, {exp.id} "
+            f"needs the {want} one: move the folder away and the experiment precomputes its own"
+        )
+
+
 def _chain(
     exp: Experiment,
     dataset: str,
@@ -467,12 +493,14 @@ def _chain(
     ``planned`` (the caches earlier chains precompute; this one's are added), trained with
     seed offset ``repeat`` (or the baseline drawn with seed ``repeat``), scored into ``out``."""
     steps, train_cache = [], f"cache/{exp.cache_name(dataset)}"
+    _check_cache(exp, train_cache)
     if not CacheDir(train_cache).has_samples() and train_cache not in planned:
         steps.append(_precompute_step(exp, dataset, jobs))
         planned.add(train_cache)
     test_cache = train_cache
     if exp.test_dataset:
         test_cache = f"cache/{exp.cache_name(exp.test_dataset)}"
+        _check_cache(exp, test_cache)
         if not CacheDir(test_cache).has_samples():
             # the test set in the training cache's units
             scale = CacheDir(train_cache).spectral_scale()
