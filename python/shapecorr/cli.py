@@ -26,7 +26,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.metadata
+import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -57,6 +59,84 @@ def _shard(text: str) -> tuple[int, int]:
     if not (n >= 1 and 0 <= k < n):
         raise argparse.ArgumentTypeError(f"--shard K/N needs 0 <= K < N, got {text!r}")
     return k, n
+
+
+def _int_at_least(low: int):
+    def check(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return check
+
+
+def _float_in(low: float, high: float, low_open: bool = True):
+    def check(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        below = value <= low if low_open else value < low
+        if not math.isfinite(value) or below or value > high:
+            bound = "(" if low_open else "["
+            raise argparse.ArgumentTypeError(f"must be in {bound}{low:g}, {high:g}], got {text}")
+        return value
+
+    return check
+
+
+def _threads(text: str) -> int:
+    limit = 4 * (os.cpu_count() or 1)
+    value = _int_at_least(1)(text)
+    if value > limit:
+        raise argparse.ArgumentTypeError(
+            f"{value} threads on {os.cpu_count()} cores: at most {limit}"
+        )
+    return value
+
+
+def _jobs_or_all(text: str) -> int:
+    value = _int_at_least(-1)(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("must be -1 (every core) or at least 1, got 0")
+    return value
+
+
+def _device(text: str) -> str:
+    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?|mps", text):
+        raise argparse.ArgumentTypeError(f"not a device: {text!r} (auto, cpu, cuda, cuda:N, mps)")
+    return text
+
+
+#: The checks every option value passes before any work starts, by (command, option): a
+#: value outside them is a usage error (exit 2) naming the option.
+CHECKS = {
+    ("precompute", "radius"): _float_in(0.0, 0.5),
+    ("precompute", "eigen"): _int_at_least(1),
+    ("precompute", "gv_basis"): _int_at_least(1),
+    ("precompute", "jobs"): _int_at_least(1),
+    ("precompute", "threads"): _threads,
+    ("train", "epochs"): _int_at_least(1),
+    ("train", "seed"): _int_at_least(0),
+    ("train", "lr"): _float_in(0.0, 10.0),
+    ("train", "operator_memory"): _float_in(0.0, 1e6, low_open=False),
+    ("train", "device"): _device,
+    ("evaluate", "device"): _device,
+    ("match", "device"): _device,
+    ("baseline", "trees"): _int_at_least(1),
+    ("baseline", "min_leaf"): _int_at_least(1),
+    ("baseline", "jobs"): _jobs_or_all,
+    ("baseline", "seed"): _int_at_least(0),
+    ("baseline", "zoomout_samples"): _int_at_least(0),
+    ("experiment", "epochs"): _int_at_least(1),
+}
+
+#: The commands whose --out is a folder: an existing file there is a usage error.
+FOLDER_OUTPUTS = ("precompute", "train", "evaluate", "baseline", "match", "export")
 
 
 #: The commands that compute with torch: they flush subnormal floats to zero in every torch
@@ -136,6 +216,7 @@ def train_command(ns: argparse.Namespace) -> int:
                 lr=ns.lr,
                 device=ns.device,
                 resume=ns.resume,
+                force=ns.force,
                 progress=not ns.quiet,
                 log=_log,
                 operator_memory=ns.operator_memory * 1e9,
@@ -265,7 +346,9 @@ def match_command(ns: argparse.Namespace) -> int:
     from shapecorr.evaluation import predict
 
     try:
-        predict.match_files(ns.a, ns.b, ns.model, ns.out, device=ns.device, up=ns.up)
+        predict.match_files(
+            ns.a, ns.b, ns.model, ns.out, device=ns.device, up=ns.up, force=ns.force
+        )
     except (FileNotFoundError, ValueError) as e:
         raise SystemExit(f"shapecorr match: {e}") from None
     return 0
@@ -345,6 +428,11 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpWithDefaults,
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the traceback of an error instead of its one line (anywhere on the line)",
+    )
     commands = parser.add_subparsers(dest="command", required=True)
 
     def command(name: str, help: str) -> argparse.ArgumentParser:
@@ -439,6 +527,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--device", default="auto", help=DEVICE_HELP)
     t.add_argument("--resume", action="store_true", help="continue from RUN/last.pt")
+    t.add_argument(
+        "--force",
+        action="store_true",
+        help="train from scratch into a run folder that already holds a run, replacing it",
+    )
     t.add_argument(
         "--precision",
         default="fp32",
@@ -549,6 +642,11 @@ def build_parser() -> argparse.ArgumentParser:
         "axis); A,B gives one per shape, e.g. z,y",
     )
     m.add_argument("--device", default="auto", help=DEVICE_HELP)
+    m.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the outputs of an earlier match of A and B (never an input mesh)",
+    )
 
     o = command(
         "export",
@@ -567,14 +665,33 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for NAME.ply and NAME.labels.txt (the reference vertex per vertex), a "
         "dataset folder itself for `shapecorr precompute DIR` (default: meshes/DATASET)",
     )
+    for name, sub in commands.choices.items():
+        for action in sub._actions:
+            check = CHECKS.get((name, action.dest))
+            if check is not None:
+                action.type = check
     return parser
 
 
+def _one_line(error: BaseException) -> str:
+    """An exception as one line: its message's first line (a KeyError's without quotes)."""
+    text = str(error.args[0]) if isinstance(error, KeyError) and error.args else str(error)
+    return (text.strip().splitlines() or [type(error).__name__])[0]
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. Exit codes: 0 done, 1 bad data or a failed step (one line on stderr
+    naming what and where; ``--debug`` shows the traceback instead), 2 a usage error."""
     prefer_huge_pages()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv  # anywhere on the line
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     ns = parser.parse_args(argv)
-    ns.command_line = "shapecorr " + " ".join(sys.argv[1:] if argv is None else argv)
+    ns.debug = debug
+    if ns.command in FOLDER_OUTPUTS and getattr(ns, "out", None) and Path(ns.out).is_file():
+        parser.error(f"--out {ns.out} is a file; {ns.command} writes a folder there")
+    ns.command_line = "shapecorr " + " ".join(argv)
     commands_by_name = {
         "precompute": precompute_command,
         "train": train_command,
@@ -590,8 +707,16 @@ def main(argv: list[str] | None = None) -> int:
         from shapecorr.runtime.denormals import flushing
 
         subnormals = flushing()
-    with subnormals:
-        return commands_by_name[ns.command](ns)
+    try:
+        with subnormals:
+            return commands_by_name[ns.command](ns)
+    except (ValueError, OSError, KeyError, RuntimeError, ImportError) as e:
+        if debug:
+            raise
+        print(
+            f"shapecorr {ns.command}: {_one_line(e)} (--debug for the traceback)", file=sys.stderr
+        )
+        return 1
 
 
 if __name__ == "__main__":

@@ -393,9 +393,25 @@ def test_evaluate_and_match_end_to_end(cache_dir, tmp_path, dataset):
     assert m.a_to_b.shape == (N_VERTICES,) and m.a_to_b.min() >= 0
     assert m.a_to_b.max() < N_VERTICES
     written = sorted(p.name for p in (tmp_path / "match").iterdir())
-    assert written == sorted(
-        [f"{a.name}.ply", f"{b.name}.ply", f"{a.name}_to_{b.name}.txt", f"{a.name}_to_{b.name}.png"]
-    )
+    pair = f"{a.name}_to_{b.name}"
+    assert written == sorted(f"{pair}{end}" for end in (".A.ply", ".B.ply", ".txt", ".png"))
+    # The inputs' own folder as --out: the inputs stay as they were; a rerun is refused
+    # unless forced; the same stem in two folders gives two outputs, not one over the other.
+    before = [p.read_bytes() for p in paths]
+    evaluate.match_files(paths[0], paths[1], run / "model.pt", tmp_path)
+    assert [p.read_bytes() for p in paths] == before
+    with pytest.raises(evaluate.OutputExistsError, match="--force"):
+        evaluate.match_files(paths[0], paths[1], run / "model.pt", tmp_path)
+    evaluate.match_files(paths[0], paths[1], run / "model.pt", tmp_path, force=True)
+    (tmp_path / "x").mkdir()
+    twin = tmp_path / "x" / paths[0].name
+    twin.write_bytes(paths[0].read_bytes())
+    evaluate.match_files(paths[0], twin, run / "model.pt", tmp_path / "twins")
+    stem = paths[0].stem
+    assert {p.name for p in (tmp_path / "twins").glob("*.ply")} == {
+        f"{stem}_to_{stem}.A.ply",
+        f"{stem}_to_{stem}.B.ply",
+    }
     # Identity ground truth: the mean geodesic error of A → B on B is small.
     geo = evaluate.metrics.ReferenceGeodesics.from_mesh(evaluate.sc.Mesh(*b.arrays()))
     err = evaluate.metrics.geodesic_errors(m.a_to_b, np.arange(N_VERTICES), geo, "diameter")

@@ -144,6 +144,37 @@ def match_meshes(
     )
 
 
+def match_outputs(
+    path_a: str | os.PathLike, path_b: str | os.PathLike, out_dir: str | os.PathLike
+) -> dict[str, Path]:
+    """The files ``shapecorr match`` writes for A and B into ``out_dir``, named after both
+    (``A_to_B.txt``, ``A_to_B.png``, ``A_to_B.A.ply``, ``A_to_B.B.ply``), so that neither an
+    input mesh nor the outputs of another pair are ever among them."""
+    pair = f"{Path(path_a).stem}_to_{Path(path_b).stem}"
+    out = Path(out_dir)
+    return {
+        "map": out / f"{pair}.txt",
+        "png": out / f"{pair}.png",
+        "a": out / f"{pair}.A.ply",
+        "b": out / f"{pair}.B.ply",
+    }
+
+
+class OutputExistsError(ValueError):
+    """An output file is already there, and replacing it was not asked for."""
+
+
+def _check_outputs(outputs: dict[str, Path], inputs: tuple, force: bool) -> None:
+    for path in outputs.values():
+        for given in inputs:
+            if path.exists() and Path(given).exists() and path.samefile(given):
+                raise OutputExistsError(f"{path} is an input; choose another --out")
+        if path.exists() and not force:
+            raise OutputExistsError(
+                f"{path} exists (an earlier match?): pass --force to replace it, or another --out"
+            )
+
+
 def match_files(
     path_a: str | os.PathLike,
     path_b: str | os.PathLike,
@@ -153,33 +184,38 @@ def match_files(
     device: str | None = None,
     threads: int | None = None,
     up: str | tuple[str, str] = "auto",
+    force: bool = False,
 ) -> Match:
-    """``shapecorr match``: read A and B, match them, and write to ``out_dir``:
-    ``A_to_B.txt`` (one 0-based vertex index of B per line, in A's vertex order),
-    ``A.ply`` and ``B.ply`` coloured so that corresponding points share a colour, and
-    ``A_to_B.png``, both shapes rendered side by side, labelled A and B, with the mesh axis
-    ``up`` vertical (``auto``: each shape's tallest axis, right for standing people; a pair
-    gives one per shape; :func:`shapecorr.evaluation.render.render_pair_png`)."""
+    """``shapecorr match``: read A and B, match them, and write to ``out_dir``
+    (:func:`match_outputs`): ``A_to_B.txt`` (one 0-based vertex index of B per line, in A's
+    vertex order), ``A_to_B.A.ply`` and ``A_to_B.B.ply``, the meshes coloured so that
+    corresponding points share a colour, and ``A_to_B.png``, both shapes rendered side by
+    side, labelled A and B, with the mesh axis ``up`` vertical (``auto``: each shape's
+    tallest axis, right for standing people; a pair gives one per shape;
+    :func:`shapecorr.evaluation.render.render_pair_png`). An output that exists already is
+    refused (:class:`OutputExistsError`) unless ``force``; an input never is overwritten.
+    Everything is checked before the model runs."""
+    outputs = match_outputs(path_a, path_b, out_dir)
+    _check_outputs(outputs, (path_a, path_b, model_path), force)
     a, b = sc.load_mesh(path_a), sc.load_mesh(path_b)
     model = TrainedModel.load(model_path, device)
     with torch.inference_mode():
         m = match_meshes(a, b, model, threads)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
     name_a, name_b = Path(path_a).stem, Path(path_b).stem
     text = "".join(f"{i}\n" for i in m.a_to_b)
-    atomic.write_atomic_bytes(out / f"{name_a}_to_{name_b}.txt", text.encode())
+    atomic.write_atomic_bytes(outputs["map"], text.encode())
     colors_b = render.correspondence_colors(b.vertices)
     colors_a = render.transfer_colors(m.a_to_b, colors_b)
-    render.write_colored_ply(out / f"{name_a}.ply", a.vertices, a.faces, colors_a)
-    render.write_colored_ply(out / f"{name_b}.ply", b.vertices, b.faces, colors_b)
+    render.write_colored_ply(outputs["a"], a.vertices, a.faces, colors_a)
+    render.write_colored_ply(outputs["b"], b.vertices, b.faces, colors_b)
     render.render_pair_png(
-        out / f"{name_a}_to_{name_b}.png",
+        outputs["png"],
         (a.vertices, a.faces, colors_a),
         (b.vertices, b.faces, colors_b),
         title=f"{name_a} → {name_b}: same colour = corresponding points",
         labels=(f"A: {name_a}", f"B: {name_b}"),
         up=up,
     )
-    print(f"wrote {out}/{name_a}_to_{name_b}.{{txt,png}} and the coloured PLYs", file=sys.stderr)
+    print(f"wrote {', '.join(str(p) for p in outputs.values())}", file=sys.stderr)
     return m
