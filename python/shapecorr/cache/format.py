@@ -51,9 +51,9 @@ class PrecomputeConfig:
     ``spectral_scale``: the spectral descriptors (gv, HKS, WKS) are computed on the shape
     scaled to unit surface area (``"area"``) or to unit geodesic diameter (``"diameter"``,
     what every cache before format 4 did). Area is the default because it hardly changes
-    with pose while the diameter does: between two TOSCA dog poses the diameter differs by
-    up to 8.8 % at areas within 0.7 %, which moves eigenvalues by up to 19 % and scales every
-    HKS value with them (docs/precompute.md, "Spectral descriptors across poses").
+    with pose while the diameter does, which moves the eigenvalues and scales every HKS value
+    with it (measured by ``benches/analysis/descriptor_pose.py``; docs/precompute.md,
+    "Spectral descriptors across poses").
 
     The field defaults are the best settings measured on FAUST, the patch operator of Masci
     et al.'s toolbox at 2 % of the geodesic diameter (:data:`PRESETS` ``"best"``); the

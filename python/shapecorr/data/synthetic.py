@@ -553,8 +553,8 @@ def template(n_vertices: int = 3000, seed: int = 0) -> tuple[np.ndarray, np.ndar
     up; mean edge about 0.026 units at 3000). ``n_vertices`` must be at least 1000; below
     ~1500 the wrists get only a handful of edges around. ``seed`` shifts the sampling grid by
     a random sub-cell offset, giving another triangulation of the same figure;
-    :func:`synthetic_dataset` always uses ``seed=0``. Deterministic and cached (about 2 s for
-    3000 vertices on one core the first time); each call returns fresh copies.
+    :func:`synthetic_dataset` always uses ``seed=0``. Deterministic and cached (generated
+    once per process); each call returns fresh copies.
     """
     if n_vertices < 1000:
         raise ValueError(f"n_vertices must be at least 1000, got {n_vertices}")

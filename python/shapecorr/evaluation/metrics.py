@@ -127,7 +127,7 @@ class ReferenceGeodesics:
         The file is ``geodesics-<sha256>.npy`` (see :func:`geodesics_key`), so a changed mesh
         never reuses another's distances. A file of the wrong shape or dtype raises
         ``ValueError``. With ``mmap`` the file is memory-mapped read-only rather than read.
-        All pairs of a 6890-vertex FAUST shape: about 10 s on 2 cores, 190 MB.
+        All pairs are V² float32: 190 MB for a 6890-vertex FAUST shape.
         """
         src = None if sources is None else _as_index_array("sources", sources, mesh.n_vertices)
         n_src = mesh.n_vertices if src is None else src.size
