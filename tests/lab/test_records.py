@@ -122,7 +122,7 @@ def test_the_report_regenerates_results_md_and_the_readme_block_byte_identically
     assert block == "\n" + report.headline("docs/results", ".")
     assert "| 75.95 | 18 of 100 epochs |" in block  # t4.1-full-toolbox-r2's record
     results_md = (checkout / "docs" / "results.md").read_text()
-    assert "not run yet: `shapecorr experiment default-synthetic`" in results_md
+    assert "not run yet: `shapecorr experiment t4.5-full-x5`" in results_md
 
 
 def test_the_check_names_what_would_change(checkout, capsys):
@@ -148,7 +148,7 @@ def test_a_placeholder_is_filled_from_the_records_or_refused(tmp_path):
     with pytest.raises(ValueError, match="no field"):
         records.fill("{t4.1-full.speed}", recs)
     with pytest.raises(ValueError, match="holds no record"):
-        records.fill("{default-synthetic.accuracy}", recs)
+        records.fill("{t4.5-full-x5.accuracy}", recs)
 
 
 # -- (b) no document holds a percentage its records do not -----------------------------------
