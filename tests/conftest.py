@@ -24,6 +24,12 @@ def one_blas_thread():
     return threadpool_limits(1, user_api="blas")
 
 
+def fuzz_examples(default: int) -> int:
+    """How many examples a fuzzing test draws: ``default`` in the suite (a few seconds), or
+    ``$SHAPECORR_FUZZ_EXAMPLES`` for a long run (``benches/fuzz.sh``)."""
+    return int(os.environ.get("SHAPECORR_FUZZ_EXAMPLES", default))
+
+
 def data_root() -> Path:
     """``$SHAPECORR_DATA`` or ``../shared/data`` beside the checkout."""
     return Path(os.environ.get("SHAPECORR_DATA", REPO.parent / "shared" / "data"))

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import shapecorr_rs as sc
-from conftest import sphere
+from conftest import fuzz_examples, sphere
 from shapecorr_rs import MeshError
 from shapecorr_rs.errors import MeshReadError
 
@@ -95,7 +95,9 @@ def test_the_repair_hint_is_given_once(tmp_path):
     assert str(e.value).count("repair_mesh") == 1 and str(tmp_path / "s.off") in str(e.value)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=fuzz_examples(150), deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(
     cut=st.integers(0, 2000),
     flips=st.lists(st.tuples(st.integers(0, 2000), st.integers(0, 255)), max_size=4),

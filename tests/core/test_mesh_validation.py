@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import shapecorr_rs as sc
-from conftest import sphere
+from conftest import fuzz_examples, sphere
 from shapecorr_rs import MeshError
 
 
@@ -200,7 +200,7 @@ def test_rust_panic_becomes_a_python_exception():
     assert sc.validate_mesh(*octahedron()) == []
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=fuzz_examples(60), deadline=None)
 @given(
     n_vertices=st.integers(0, 12),
     faces=st.lists(st.tuples(*[st.integers(-2, 14)] * 3), max_size=20),
