@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import threading
 import time
 
@@ -21,6 +22,19 @@ CONFIG = cache.PrecomputeConfig(n_eigen=30, radius=0.05)
 def shape():
     v, f = bumpy_ellipsoid(3)
     return v, f, sc.Mesh(v, f)
+
+
+@pytest.fixture(scope="module")
+def meta(shape):
+    """The meta fields a reader verifies (precompute writes more)."""
+    config = dataclasses.asdict(CONFIG)
+    return {
+        "key": "abc",
+        "name": "s",
+        "n_classes": shape[2].n_vertices,
+        "format": 4,
+        "config": config,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -42,27 +56,27 @@ def test_thesis_input_is_795_dimensional(arrays, shape):
     assert tuple(arrays["patch_shape"]) == (n * 80, n)
 
 
-def test_cache_round_trip(tmp_path, arrays, shape):
+def test_cache_round_trip(tmp_path, arrays, meta):
     path = tmp_path / "s.npz"
-    cache.write_atomic(path, arrays, {"key": "abc"})
+    cache.write_atomic(path, arrays, meta)
     back = cache.read_sample(path)
     np.testing.assert_array_equal(back.descriptors, arrays["descriptors"])
     np.testing.assert_array_equal(back.labels, arrays["labels"])
     np.testing.assert_array_equal(back.patch.indptr, arrays["patch_indptr"])
     np.testing.assert_allclose(back.patch.sum(axis=1), 1.0, atol=1e-5)
-    assert back.meta == {"key": "abc"}
+    assert back.meta == json.loads(json.dumps(meta))
     torch = pytest.importorskip("torch")
     x, patch, y = back.to_torch()
     assert x.shape[0] == y.shape[0] and patch.layout == torch.sparse_csr
 
 
-def test_no_two_threads_read_cache_files_at_once(tmp_path, arrays, monkeypatch):
+def test_no_two_threads_read_cache_files_at_once(tmp_path, arrays, meta, monkeypatch):
     """The trainer reads patch operators in a thread beside the main thread. np.load parses
     the header of each member with ast.literal_eval, which CPython before 3.11.8 cannot run in
     two threads at once (gh-106905: a SystemError in one of them), so the cache's readers take
     turns: here each holds the file open for 50 ms, and no two files are open together."""
     path = tmp_path / "s.npz"
-    cache.write_atomic(path, arrays, {"key": "abc"})
+    cache.write_atomic(path, arrays, meta)
     load, counting = np.load, threading.Lock()
     open_now, most = [0], [0]
 
@@ -92,8 +106,8 @@ def test_no_two_threads_read_cache_files_at_once(tmp_path, arrays, monkeypatch):
     for t in threads:
         t.join()
     assert most[0] == 1
-    patch, meta = results[0]
-    assert meta == results[1] == {"key": "abc"}
+    patch, patch_meta = results[0]
+    assert patch_meta == results[1] == json.loads(json.dumps(meta))
     np.testing.assert_array_equal(patch.indptr, arrays["patch_indptr"])
     np.testing.assert_array_equal(results[2][0], arrays["descriptors"])
     np.testing.assert_array_equal(results[3].labels, arrays["labels"])

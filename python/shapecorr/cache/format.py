@@ -13,6 +13,12 @@ sum), ``patch_indices`` uint16 (int32 above 65536 vertices), ``patch_data`` floa
 the shape scaled to unit surface area (1 / area units; unit geodesic diameter with
 ``spectral_scale="diameter"``); ``meta`` () str — the JSON of :class:`PrecomputeConfig`
 and the key.
+
+Every reader verifies what it reads (zip's CRC-32 of each member, then the sizes, dtypes,
+index bounds and label range above, :func:`_check_sample`), so a truncated, corrupt or
+crafted file is a :class:`CacheFileError` naming it and the command that rebuilds it, never
+a crash in torch's unchecked sparse kernels. No checksum of our own is stored: zip's CRC
+already covers every byte of every member, and a crafted file could carry a matching one.
 """
 
 from __future__ import annotations
@@ -22,7 +28,6 @@ import hashlib
 import json
 import os
 import threading
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -252,18 +257,116 @@ def _stored(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
+class CacheFileError(ValueError):
+    """A cache file that cannot be read or fails verification: truncated, corrupt (a bad
+    CRC), a member missing, a wrong dtype or shape, an index out of range. The message is one
+    line naming the file, what is wrong and the command that rebuilds it (a rerun of
+    ``shapecorr precompute`` replaces a file that fails verification). ``path``: the file;
+    ``problem``: what is wrong with it, without the path and the command."""
+
+    def __init__(self, message: str, path: Path | None = None, problem: str | None = None):
+        super().__init__(message)
+        self.path = path
+        self.problem = problem or message
+
+
+#: CLI flags of the precompute settings a rebuild command repeats (those that differ from
+#: the defaults).
+_FLAGS = {
+    "descriptors": "--descriptors",
+    "n_eigen": "--eigen",
+    "gv_basis": "--gv-basis",
+    "radius": "--radius",
+    "interpolation": "--interpolation",
+    "spectral_scale": "--spectral-scale",
+}
+
+
+def rebuild_command(cache_dir: str | os.PathLike, meta: dict | None = None) -> str:
+    """The ``shapecorr precompute`` command that rebuilds the cache folder ``cache_dir``:
+    its dataset and settings from a sample's ``meta`` where one could be read, else
+    ``DATASET …`` for the user to fill in."""
+    dataset, flags = "DATASET", " …"
+    if isinstance(meta, dict) and isinstance(meta.get("dataset"), str):
+        dataset = meta["dataset"]
+        try:
+            config = config_from_meta(meta["config"])
+        except Exception:  # noqa: BLE001 (a crafted meta: keep the placeholder)
+            pass
+        else:
+            default = PrecomputeConfig()
+            flags = ""
+            for field, flag in _FLAGS.items():
+                value = getattr(config, field)
+                if value != getattr(default, field):
+                    shown = ",".join(value) if isinstance(value, tuple) else value
+                    flags += f" {flag} {shown}"
+    return f"shapecorr precompute {dataset}{flags} --out {cache_dir}"
+
+
+def cache_file_error(
+    path: str | os.PathLike,
+    problem: str,
+    meta: dict | None = None,
+    cache_dir: str | os.PathLike | None = None,
+) -> CacheFileError:
+    """A :class:`CacheFileError` for the file ``path`` of the cache folder ``cache_dir``
+    (default: the file's folder): ``problem`` on one line, then the command that rebuilds
+    it."""
+    path = Path(path)
+    problem = " ".join(str(problem).split())
+    where = path.parent if cache_dir is None else Path(cache_dir)
+    return CacheFileError(
+        f"{path}: {problem}; rerun `{rebuild_command(where, meta)}` (with the options it was "
+        f"made with) to rebuild it",
+        path,
+        problem,
+    )
+
+
 # np.load parses the header of every member it reads with ast.literal_eval, which CPython
 # before 3.11.8 and 3.12.2 cannot run in two threads at once: one of them raises "SystemError:
 # AST constructor recursion depth mismatch" (gh-106905). The trainer reads patch operators in a
 # thread beside the main thread (train.Shape.prefetch), so the cache's readers take turns.
 _READING = threading.Lock()
 
+#: Errors that say where the file is, not what it holds: passed on as they are.
+_NOT_THE_CONTENTS = (FileNotFoundError, PermissionError, IsADirectoryError, CacheFileError)
 
-@contextmanager
-def _open_npz(path: Path):
-    """``np.load(path)`` (no pickles), open while this thread holds the cache's read lock."""
-    with _READING, np.load(path, allow_pickle=False) as z:
-        yield z
+
+def read_members(
+    path: str | os.PathLike,
+    names: tuple[str, ...],
+    optional: tuple[str, ...] = (),
+    cache_dir: str | os.PathLike | None = None,
+) -> dict[str, np.ndarray]:
+    """The members ``names`` (each required) and ``optional`` (where present) of the .npz
+    file ``path``, read whole (no pickles), while this thread holds the cache's read lock.
+    A file that is not a zip archive, is truncated or corrupt (zip's CRC-32 of each member is
+    checked as it is read) or lacks a member raises :class:`CacheFileError`."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+        if magic != b"PK\x03\x04":  # what np.load would take for a pickle or a .npy
+            size = path.stat().st_size
+            raise cache_file_error(path, f"not an .npz archive ({size} bytes)", None, cache_dir)
+        with _READING, np.load(path, allow_pickle=False) as z:
+            missing = [n for n in names if n not in z.files]
+            if missing:
+                raise cache_file_error(
+                    path,
+                    f"member {', '.join(missing)} missing (has {', '.join(z.files)})",
+                    None,
+                    cache_dir,
+                )
+            return {n: z[n] for n in (*names, *optional) if n in z.files}
+    except _NOT_THE_CONTENTS:
+        raise
+    except Exception as e:  # noqa: BLE001 (zipfile, zlib and numpy raise a dozen types)
+        raise cache_file_error(
+            path, f"unreadable ({type(e).__name__}: {e})", None, cache_dir
+        ) from None
 
 
 def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
@@ -273,18 +376,6 @@ def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     meta_array = np.array(json.dumps(meta, sort_keys=True))
     stored = _stored(arrays)
     atomic_write(path, lambda f: np.savez_compressed(f, meta=meta_array, **stored))
-
-
-def read_reference(cache_dir: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (V, 3), faces (F, 3)) of the reference shape a cache's labels index, from
-    ``CACHE/reference/mesh.npz`` (written by ``precompute.write_reference``)."""
-    path = Path(cache_dir) / "reference" / "mesh.npz"
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"{path} is missing: re-run `shapecorr precompute` into {cache_dir} to write it"
-        )
-    with _open_npz(path) as z:
-        return z["vertices"], z["faces"]
 
 
 @dataclass(frozen=True)
@@ -310,47 +401,249 @@ class CachedSample:
         return out if device is None else tuple(t.to(device) for t in out)
 
 
+_KINDS = {"U": "text", "i": "signed integer", "f": "float"}
+
+
+def _expect(path, meta, name: str, a: np.ndarray, dtype, ndim: int, cache_dir=None) -> None:
+    """``a`` (member ``name``) has ``ndim`` dimensions and a dtype of ``dtype`` (a numpy
+    dtype or a kind letter of :data:`_KINDS`), or a CacheFileError says so."""
+    if isinstance(dtype, str):
+        ok, wanted = a.dtype.kind == dtype, _KINDS[dtype]
+    else:
+        ok, wanted = a.dtype == dtype, np.dtype(dtype).name
+    if a.ndim != ndim or not ok:
+        raise cache_file_error(
+            path, f"{name} is {a.dtype} of shape {a.shape}, not {ndim}-d {wanted}", meta, cache_dir
+        )
+
+
+def _finite(path, meta, name: str, a: np.ndarray, cache_dir=None) -> None:
+    if not np.isfinite(a).all():
+        i = int(np.flatnonzero(~np.isfinite(a.ravel()))[0])
+        raise cache_file_error(
+            path, f"{name} holds {a.ravel()[i]} at flat index {i}", meta, cache_dir
+        )
+
+
+def check_labels(labels: np.ndarray, n_classes: int, where: str) -> None:
+    """Labels (V,) must be −1 (unknown) or a vertex of the ``n_classes``-vertex reference:
+    a ValueError names ``where``, the first bad value, its vertex and the valid range."""
+    labels = np.asarray(labels)
+    bad = np.flatnonzero((labels < -1) | (labels >= n_classes))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"{where}: label {int(labels[i])} at vertex {i} is outside [-1, {n_classes}) "
+            f"(-1 unknown, else a vertex of the {n_classes}-vertex reference; "
+            f"{bad.size} bad labels in all)"
+        )
+
+
+def _meta(path: Path, a: dict, cache_dir=None) -> dict:
+    """The verified meta of a cache file's members ``a``: a JSON object naming the shape and
+    holding the settings (``config``), ``n_classes`` and the format it was written in."""
+    raw = a["meta"]
+    if raw.shape != () or raw.dtype.kind != "U":
+        raise cache_file_error(
+            path, f"meta is {raw.dtype} of shape {raw.shape}, not a string", None, cache_dir
+        )
+    try:
+        meta = json.loads(str(raw))
+    except ValueError as e:
+        raise cache_file_error(path, f"meta is not JSON ({e})", None, cache_dir) from None
+    if not isinstance(meta, dict):
+        raise cache_file_error(path, "meta is not a JSON object", None, cache_dir)
+    problem = None
+    name, n_classes, version = meta.get("name"), meta.get("n_classes"), meta.get("format")
+    if (
+        not isinstance(name, str)
+        or not name
+        or name in (".", "..")
+        or any(c in name for c in "/\\\0")
+    ):
+        problem = f"meta name {name!r} is not a file name"  # names become output files
+    elif not isinstance(n_classes, int) or isinstance(n_classes, bool) or n_classes < 1:
+        problem = f"meta n_classes {n_classes!r} is not a positive integer"
+    elif not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
+        problem = f"meta format {version!r} is not one this version reads (1 to {FORMAT_VERSION})"
+    else:
+        try:
+            config = config_from_meta(meta["config"])
+            if not all(isinstance(x, int) and x >= 1 for x in (config.n_rho, config.n_theta)):
+                raise ValueError(f"n_rho {config.n_rho!r}, n_theta {config.n_theta!r}")
+        except Exception as e:  # noqa: BLE001 (KeyError, TypeError, ValueError of a crafted one)
+            problem = f"meta config is not a precompute config ({type(e).__name__}: {e})"
+    if problem:
+        raise cache_file_error(path, problem, meta, cache_dir)
+    return meta
+
+
+def _check_sample(path: Path, a: dict, meta: dict) -> None:
+    """Verify the members ``a`` read from a sample file against each other and its meta: the
+    sizes the format states (module docstring), dtypes, labels in [−1, n_classes), CSR
+    row counts summing to the entries, column indices below V, finite values. Raises
+    :class:`CacheFileError` at the first problem."""
+
+    def bad(problem):
+        return cache_file_error(path, problem, meta)
+
+    shape = a["patch_shape"]
+    _expect(path, meta, "patch_shape", shape, np.int64, 1)
+    if shape.shape != (2,):
+        raise bad(f"patch_shape has {shape.size} entries, not 2")
+    config = meta["config"]
+    rows, n = (int(x) for x in shape)
+    per_vertex = config["n_rho"] * config["n_theta"]
+    if n < 1 or rows != n * per_vertex:
+        raise bad(
+            f"patch_shape {rows} x {n} is not V·n_rho·n_theta x V for n_rho·n_theta = {per_vertex}"
+        )
+    if "descriptors" in a:
+        d, names = a["descriptors"], a["descriptor_names"]
+        _expect(path, meta, "descriptors", d, np.float32, 2)
+        _expect(path, meta, "descriptor_names", names, "U", 1)
+        if d.shape[0] != n or names.shape != (d.shape[1],):
+            raise bad(
+                f"descriptors {d.shape} and descriptor_names {names.shape} do not fit the "
+                f"{n}-vertex patch operator"
+            )
+        unknown = set(np.unique(names).tolist()) - set(DESCRIPTOR_BLOCKS)
+        if unknown:
+            raise bad(f"descriptor_names holds unknown blocks {sorted(unknown)[:3]}")
+        _finite(path, meta, "descriptors", d)
+    if "labels" in a:
+        labels = a["labels"]
+        _expect(path, meta, "labels", labels, np.int64, 1)
+        if labels.shape != (n,):
+            raise bad(f"labels have shape {labels.shape}, not ({n},)")
+        try:
+            check_labels(labels, meta["n_classes"], "labels")
+        except ValueError as e:
+            raise bad(str(e)) from None
+    if "evals" in a:
+        _expect(path, meta, "evals", a["evals"], np.float64, 1)
+        _finite(path, meta, "evals", a["evals"])
+    if "patch_data" in a:
+        indices, data = a["patch_indices"], a["patch_data"]
+        _expect(path, meta, "patch_data", data, np.float32, 1)
+        if "patch_row_nnz" in a:  # format 3 on: uint16 indices up to 65536 vertices
+            counts = a["patch_row_nnz"]
+            _expect(path, meta, "patch_row_nnz", counts, np.uint16, 1)
+            _expect(path, meta, "patch_indices", indices, np.uint16 if n <= 2**16 else np.int32, 1)
+            if counts.shape != (rows,):
+                raise bad(f"patch_row_nnz has {counts.size} rows, not {rows}")
+            total = int(counts.sum(dtype=np.int64))
+        else:  # before format 3: the row pointer itself
+            indptr = a["patch_indptr"]
+            _expect(path, meta, "patch_indptr", indptr, "i", 1)
+            _expect(path, meta, "patch_indices", indices, "i", 1)
+            if indptr.shape != (rows + 1,) or indptr[0] != 0 or (np.diff(indptr) < 0).any():
+                raise bad(f"patch_indptr is not a row pointer of {rows} rows")
+            total = int(indptr[-1])
+        if not (total == indices.size == data.size):
+            raise bad(
+                f"patch rows hold {total} entries in all, but there are {indices.size} "
+                f"indices and {data.size} values"
+            )
+        if indices.size and (int(indices.max()) >= n or int(indices.min()) < 0):
+            value = int(indices.max()) if int(indices.max()) >= n else int(indices.min())
+            raise bad(f"patch_indices holds {value}, outside [0, {n}) (V = {n} vertices)")
+        _finite(path, meta, "patch_data", data)
+
+
+def _patch(path: Path, a: dict, meta: dict) -> sp.csr_array:
+    """The (V·Nρ·Nθ, V) patch matrix of a verified file's members, with int32 indices sorted
+    within each row (as torch's CSR kernels assume; a CacheFileError otherwise)."""
+    shape = tuple(int(x) for x in a["patch_shape"])
+    if "patch_row_nnz" in a:  # format 3
+        indptr = np.zeros(shape[0] + 1, dtype=np.int32)
+        np.cumsum(a["patch_row_nnz"], out=indptr[1:])
+    else:
+        indptr = a["patch_indptr"]
+    indices = a["patch_indices"].astype(np.int32, copy=False)
+    m = sp.csr_array((a["patch_data"], indices, indptr), shape=shape)
+    if not m.has_sorted_indices:
+        raise cache_file_error(path, "patch_indices are not sorted within each row", meta)
+    return m
+
+
+_PATCH = ("patch_shape", "patch_indices", "patch_data")
+_ROWS = ("patch_row_nnz", "patch_indptr")  # one of them, by format
+
+
+def _read_sample_members(path: Path, names: tuple[str, ...]) -> tuple[dict, dict]:
+    """(members, meta) of a sample file, verified (:func:`_check_sample`)."""
+    path = Path(path)
+    a = read_members(path, ("meta", *names), _ROWS if "patch_data" in names else ())
+    meta = _meta(path, a)
+    if "patch_data" in names and not any(r in a for r in _ROWS):
+        raise cache_file_error(path, "member patch_row_nnz missing", meta)
+    _check_sample(path, a, meta)
+    return a, meta
+
+
 def read_meta(path: Path) -> dict:
-    """The meta of a cache file (split, name, settings) without reading its arrays."""
-    with _open_npz(path) as z:
-        return json.loads(str(z["meta"]))
+    """The meta of a cache file (split, name, settings) without reading its arrays;
+    verified as a meta (a :class:`CacheFileError` names the file)."""
+    path = Path(path)
+    return _meta(path, read_members(path, ("meta",)))
 
 
 def read_descriptors(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """(descriptors (V, D) float32, descriptor_names (D,), labels (V,) int64, meta) of a
-    cache file, without reading its patch operator."""
-    with _open_npz(path) as z:
-        return z["descriptors"], z["descriptor_names"], z["labels"], json.loads(str(z["meta"]))
-
-
-def _patch(z) -> sp.csr_array:
-    """The (V·Nρ·Nθ, V) patch matrix of an open cache file, with int32 indices."""
-    shape = tuple(int(x) for x in z["patch_shape"])
-    if "patch_row_nnz" in z.files:  # format 3
-        indptr = np.zeros(shape[0] + 1, dtype=np.int32)
-        np.cumsum(z["patch_row_nnz"], out=indptr[1:])
-    else:
-        indptr = z["patch_indptr"]
-    indices = z["patch_indices"].astype(np.int32, copy=False)
-    return sp.csr_array((z["patch_data"], indices, indptr), shape=shape)
+    cache file, without reading its patch operator; verified (:class:`CacheFileError`)."""
+    a, meta = _read_sample_members(
+        path, ("descriptors", "descriptor_names", "labels", "patch_shape")
+    )
+    return a["descriptors"], a["descriptor_names"], a["labels"], meta
 
 
 def read_patch(path: Path) -> tuple[sp.csr_array, dict]:
     """(patch matrix, meta) of a cache file, without reading its descriptors: what a
     trainer that keeps the operators on disk reads at each step (FAUST at 3 %: 74 MB in
-    memory, read in 1.6–2.1 s on a busy 2-core machine)."""
-    with _open_npz(path) as z:
-        return _patch(z), json.loads(str(z["meta"]))
+    memory, read in 1.6–2.1 s on a busy 2-core machine); verified (:class:`CacheFileError`),
+    so its column indices are below V and torch may take it without checks."""
+    a, meta = _read_sample_members(path, _PATCH)
+    return _patch(Path(path), a, meta), meta
 
 
 def read_sample(path: Path) -> CachedSample:
-    """Read a cache file written by :func:`write_atomic` (no pickles are loaded)."""
-    with _open_npz(path) as z:
-        return CachedSample(
-            descriptors=z["descriptors"],
-            descriptor_names=z["descriptor_names"],
-            patch=_patch(z),
-            labels=z["labels"],
-            evals=z["evals"],
-            meta=json.loads(str(z["meta"])),
+    """Read a cache file written by :func:`write_atomic` (no pickles are loaded), verified:
+    a truncated or corrupt file, a missing member, a wrong dtype or shape, an index out of
+    range or a label outside [−1, n_classes) raise :class:`CacheFileError`."""
+    a, meta = _read_sample_members(
+        path, ("descriptors", "descriptor_names", "labels", "evals", *_PATCH)
+    )
+    return CachedSample(
+        descriptors=a["descriptors"],
+        descriptor_names=a["descriptor_names"],
+        patch=_patch(Path(path), a, meta),
+        labels=a["labels"],
+        evals=a["evals"],
+        meta=meta,
+    )
+
+
+def read_reference(cache_dir: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3) float, faces (F, 3) int) of the reference shape a cache's labels
+    index, from ``CACHE/reference/mesh.npz`` (written by ``precompute.write_reference``);
+    verified (:class:`CacheFileError`)."""
+    path = Path(cache_dir) / "reference" / "mesh.npz"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} is missing: re-run `shapecorr precompute` into {cache_dir} to write it"
         )
+    a = read_members(path, ("vertices", "faces"), cache_dir=cache_dir)
+    v, f = a["vertices"], a["faces"]
+    problem = None
+    if v.ndim != 2 or v.shape[1:] != (3,) or v.dtype.kind != "f" or not len(v):
+        problem = f"vertices are {v.dtype} of shape {v.shape}, not (V, 3) float"
+    elif f.ndim != 2 or f.shape[1:] != (3,) or f.dtype.kind not in "iu":
+        problem = f"faces are {f.dtype} of shape {f.shape}, not (F, 3) integer"
+    elif not np.isfinite(v).all():
+        problem = "vertices are not all finite"
+    elif f.size and (int(f.min()) < 0 or int(f.max()) >= len(v)):
+        problem = f"faces index vertices outside [0, {len(v)})"
+    if problem:
+        raise cache_file_error(path, problem, cache_dir=cache_dir)
+    return v, f
