@@ -19,6 +19,7 @@ from shapecorr.cache.precompute import (
     keep_training_spectra,
     precompute_dataset,
     read_gv_range,
+    remove_stale_temporaries,
     write_reference,
 )
 from shapecorr.data import datasets
@@ -69,6 +70,7 @@ def precompute(
     out = Path(out)
     gv_range = read_gv_range(gv_range_from, config) if gv_range_from else None
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)  # before any worker of this run writes
     write_reference(loaded, out)  # a folder of another dataset's cache stops here
     k, n = shard
     if jobs > 1 and threads is None:  # share the cores between the workers
@@ -91,6 +93,7 @@ def precompute(
     for r in reports:
         total.written += r.written
         total.skipped += r.skipped
+        total.repaired += r.repaired
         total.failed.update(r.failed)
     total.seconds = time.perf_counter() - start
     return total

@@ -9,6 +9,12 @@ Then every shape of this shard is validated and precomputed into
 ``CACHE/NAME-KEY.npz`` (:mod:`shapecorr.cache`); existing files with the same key are
 skipped, so a killed run resumes where it stopped. A shape that cannot be read or validated
 is reported with its path and error and the others go on; the run then fails.
+
+A rerun repairs the folder: a sample file that fails verification (truncated, corrupt,
+crafted: :class:`shapecorr.cache.CacheFileError`) is written again, a kept spectrum that
+fails it is solved again, an unreadable ``gv_range.json`` is fitted again, and the
+temporaries of writers killed mid-write are removed
+(:func:`shapecorr.runtime.atomic.remove_stale_temporaries`), each with a line on the log.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ class Report:
 
     written: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    repaired: list[str] = field(default_factory=list)  # written over a file that failed
     failed: dict[str, str] = field(default_factory=dict)
     seconds: float = 0.0
 
@@ -44,8 +51,9 @@ class Report:
         return not self.failed
 
     def summary(self) -> str:
+        repaired = f" ({len(self.repaired)} replacing bad files)" if self.repaired else ""
         lines = [
-            f"{len(self.written)} written, {len(self.skipped)} already cached, "
+            f"{len(self.written)} written{repaired}, {len(self.skipped)} already cached, "
             f"{len(self.failed)} failed in {self.seconds:.1f} s"
         ]
         lines += [f"  FAILED {name}: {why}" for name, why in self.failed.items()]
@@ -66,12 +74,44 @@ def _spectrum_path(sample: Sample, out: Path, v, f, config: cache.PrecomputeConf
     return out / "spectra" / f"{sample.name}-{cache.spectral_key(v, f, config)[:24]}.npz"
 
 
-def _kept_spectrum(path: Path) -> spectral.Spectrum | None:
-    """A spectrum an earlier pass kept at ``path``, or None."""
+def _log(message: str) -> None:
+    tqdm.write(message, file=sys.stderr)
+
+
+def read_kept_spectrum(path: Path, n_vertices: int) -> spectral.Spectrum | None:
+    """The spectrum an earlier pass kept at ``path`` (``CACHE/spectra/NAME-KEY.npz``: evals
+    (k,) float64 finite, phi2 (V, k) float32 finite ≥ 0) of a mesh of ``n_vertices``
+    vertices; None when there is none. A file that fails verification raises
+    :class:`~shapecorr.cache.CacheFileError`."""
     if not path.is_file():
         return None
-    with np.load(path, allow_pickle=False) as z:
-        return spectral.Spectrum.from_squares(z["evals"], z["phi2"].astype(np.float64))
+    out = path.parent.parent
+    a = cache.read_members(path, ("evals", "phi2"), cache_dir=out)
+    evals, phi2 = a["evals"], a["phi2"]
+    if evals.ndim != 1 or evals.dtype != np.float64 or not len(evals):
+        problem = f"evals are {evals.dtype} of shape {evals.shape}, not (k,) float64"
+    elif phi2.dtype != np.float32 or phi2.shape != (n_vertices, len(evals)):
+        problem = (
+            f"phi2 is {phi2.dtype} of shape {phi2.shape}, not ({n_vertices}, {len(evals)}) float32"
+        )
+    elif not (np.isfinite(evals).all() and np.isfinite(phi2).all()):
+        problem = "the eigenpairs are not all finite"
+    elif (phi2 < 0).any():
+        problem = "phi2 (squared eigenvectors) holds negative values"
+    else:
+        return spectral.Spectrum.from_squares(evals, phi2.astype(np.float64))
+    raise cache.cache_file_error(path, problem, cache_dir=out)
+
+
+def _kept_spectrum(path: Path, n_vertices: int) -> spectral.Spectrum | None:
+    """:func:`read_kept_spectrum`, a file that fails verification removed (with a line on
+    the log) and taken as none: the caller solves the eigenproblem again."""
+    try:
+        return read_kept_spectrum(path, n_vertices)
+    except cache.CacheFileError as e:
+        _log(f"{e.path}: {e.problem}: solving it again")
+        path.unlink(missing_ok=True)
+        return None
 
 
 def sample_spectrum(
@@ -81,7 +121,7 @@ def sample_spectrum(
     earlier pass kept them, else solved (and kept if ``keep``)."""
     mesh, v, f = sample_mesh(sample)
     path = _spectrum_path(sample, out, v, f, config)
-    kept = _kept_spectrum(path)
+    kept = _kept_spectrum(path, mesh.n_vertices)
     if kept is not None:
         return kept
     s = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
@@ -120,9 +160,13 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
     }
     ident = json.loads(json.dumps(ident))  # as it reads back (tuples become lists)
     if record.is_file():
-        saved = json.loads(record.read_text())
-        if saved.get("ident") == ident:
-            return float(saved["lambda_max"])
+        try:
+            saved, lam = _gv_record(record)
+        except cache.CacheFileError as e:
+            _log(f"{record}: {e.problem}: fitting the range again")
+        else:
+            if saved.get("ident") == ident:
+                return lam
     evals = []
     for s in tqdm(train, desc="gv range", unit="shape", file=sys.stderr, leave=False):
         try:
@@ -141,24 +185,46 @@ def fit_gv_range(dataset: Dataset, out: Path, config: cache.PrecomputeConfig) ->
 
 def write_reference(dataset: Dataset, out: Path) -> None:
     """``out/reference/mesh.npz`` (vertices, faces) of the shape the labels index, once, so that
-    evaluation needs only the cache (:meth:`Dataset.reference_arrays`)."""
+    evaluation needs only the cache (:meth:`Dataset.reference_arrays`); one that fails
+    verification is written again."""
     path = Path(out) / "reference" / "mesh.npz"
     v, f = dataset.reference_arrays()
     if path.is_file():
-        kept_v, kept_f = cache.read_reference(out)
-        same = kept_v.shape == np.shape(v) and np.array_equal(kept_v, v)
-        if not (same and np.array_equal(kept_f, f)):
-            raise ValueError(
-                f"{path} holds another reference shape than {dataset.name}'s "
-                f"{dataset.reference}: use another --out folder for another dataset"
-            )
-        return
+        try:
+            kept_v, kept_f = cache.read_reference(out)
+        except cache.CacheFileError as e:  # a rerun repairs it
+            _log(f"{path}: {e.problem}: writing it again")
+        else:
+            same = kept_v.shape == np.shape(v) and np.array_equal(kept_v, v)
+            if not (same and np.array_equal(kept_f, f)):
+                raise ValueError(
+                    f"{path} holds another reference shape than {dataset.name}'s "
+                    f"{dataset.reference}: use another --out folder for another dataset"
+                )
+            return
     if len(v) != dataset.n_classes:
         raise ValueError(
             f"reference {dataset.reference} has {len(v)} vertices but labels index "
             f"{dataset.n_classes}"
         )
     atomic.write_atomic_arrays(path, {"vertices": np.asarray(v), "faces": np.asarray(f)})
+
+
+def _gv_record(path: Path) -> tuple[dict, float]:
+    """(the record, λ_max) of a ``gv_range.json``; :class:`~shapecorr.cache.CacheFileError`
+    (with ``problem``) when it is not a JSON object with a finite, positive ``lambda_max``."""
+    try:
+        record = json.loads(path.read_text())
+        lam = float(record["lambda_max"])
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"lambda_max {lam} is not finite and positive")
+        if not isinstance(record.get("ident", {}), dict):
+            raise ValueError("ident is not an object")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        if isinstance(e, FileNotFoundError | PermissionError):
+            raise
+        raise cache.cache_file_error(path, f"unreadable ({type(e).__name__}: {e})") from None
+    return record, lam
 
 
 def read_gv_range(cache_dir: str | Path, config: cache.PrecomputeConfig | None = None) -> float:
@@ -168,7 +234,7 @@ def read_gv_range(cache_dir: str | Path, config: cache.PrecomputeConfig | None =
     path = Path(cache_dir) / "gv_range.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: precompute the training set there first")
-    record = json.loads(path.read_text())
+    record, lam = _gv_record(path)
     if config is not None:
         fitted = cache.config_from_meta(record.get("ident", {}).get("config", {})).spectral_scale
         if fitted != config.spectral_scale:
@@ -176,7 +242,28 @@ def read_gv_range(cache_dir: str | Path, config: cache.PrecomputeConfig | None =
                 f"{path} was fitted on shapes at unit {fitted}, but this precompute scales "
                 f"to unit {config.spectral_scale}: pass --spectral-scale {fitted}"
             )
-    return float(record["lambda_max"])
+    return lam
+
+
+def remove_stale_temporaries(out: Path, log: Callable[[str], None] = _log) -> None:
+    """Remove what writers killed mid-write left in the cache folder ``out`` and its
+    ``spectra``/``reference`` folders (:func:`shapecorr.runtime.atomic.remove_stale_temporaries`:
+    a temporary of this machine whose process is gone, or one of another machine untouched
+    for a day), with a line on ``log`` for each."""
+    for folder in (out, out / "spectra", out / "reference"):
+        if folder.is_dir():
+            for p in atomic.remove_stale_temporaries(folder):
+                log(f"removed {p}, left by a writer that was killed")
+
+
+def _verified(path: Path, key: str) -> str | None:
+    """None if the sample file ``path`` reads back whole and verified with the key ``key``,
+    else what is wrong with it."""
+    try:
+        meta = cache.read_sample(path).meta
+    except cache.CacheFileError as e:
+        return f"{e.path}: {e.problem}"
+    return None if meta.get("key") == key else f"{path}: holds key {meta.get('key')!r}"
 
 
 def precompute_dataset(
@@ -202,6 +289,7 @@ def precompute_dataset(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     report = Report()
+    remove_stale_temporaries(out, log)
     write_reference(dataset, out)
     if gv_range is None and "gv" in config.descriptors:
         gv_range = fit_gv_range(dataset, out, config)
@@ -211,6 +299,7 @@ def precompute_dataset(
         try:
             mesh, v, f = sample_mesh(sample)
             labels = sample.labels()
+            cache.check_labels(labels, dataset.n_classes, str(sample.path or sample.name))
             context = {
                 "split": sample.split,
                 "reference": dataset.reference,
@@ -218,11 +307,15 @@ def precompute_dataset(
             }
             key = cache.cache_key(v, f, config, gv_range, labels, context)
             path = out / f"{sample.name}-{key[:16]}.npz"
+            bad = None
             if path.is_file():
-                report.skipped.append(path.name)
-                continue
+                bad = _verified(path, key)
+                if bad is None:
+                    report.skipped.append(path.name)
+                    continue
+                log(f"[{i + 1}/{len(mine)}] {bad}: writing it again")
             t = time.perf_counter()
-            spectrum = _kept_spectrum(_spectrum_path(sample, out, v, f, config))  # range pass
+            spectrum = _kept_spectrum(_spectrum_path(sample, out, v, f, config), mesh.n_vertices)
             arrays = cache.precompute_shape(mesh, labels, config, gv_range, threads, spectrum)
             meta = {
                 "key": key,
@@ -237,6 +330,8 @@ def precompute_dataset(
             }
             cache.write_atomic(path, arrays, meta)
             report.written.append(path.name)
+            if bad is not None:
+                report.repaired.append(path.name)
             bar.set_postfix_str(f"{sample.name} {time.perf_counter() - t:.1f} s")
         except (OSError, ValueError, RuntimeError) as e:  # MeshError is a ValueError
             report.failed[sample.name] = f"{type(e).__name__}: {e}"
