@@ -356,7 +356,7 @@ def read_members(
             if missing:
                 raise cache_file_error(
                     path,
-                    f"member {', '.join(missing)} missing (has {', '.join(z.files)})",
+                    f"member {', '.join(missing)} missing (has {', '.join(z.files[:12])})",
                     None,
                     cache_dir,
                 )
