@@ -20,6 +20,7 @@ from shapecorr.cache.precompute import (
     keep_training_spectra,
     precompute_dataset,
     read_gv_range,
+    remove_stale_temporaries,
     write_reference,
 )
 from shapecorr.cache.reader import CacheDir
@@ -90,6 +91,7 @@ def precompute(
     gv_range = read_gv_range(gv_range_from, config) if gv_range_from else None
     _refuse_other_settings(out, config)
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out)  # before any worker of this run writes
     write_reference(loaded, out)  # a folder of another dataset's cache stops here
     k, n = shard
     if jobs > 1 and threads is None:  # share the cores between the workers
@@ -112,6 +114,7 @@ def precompute(
     for r in reports:
         total.written += r.written
         total.skipped += r.skipped
+        total.repaired += r.repaired
         total.failed.update(r.failed)
     total.seconds = time.perf_counter() - start
     return total
