@@ -184,3 +184,16 @@ def test_the_defaults_are_the_best_preset_and_the_thesis_is_one_preset_away():
 def test_a_record_without_interpolation_reads_back_as_the_soft_operator_of_its_time():
     assert cache.config_from_meta({"radius": 0.01}).interpolation == "soft"
     assert cache.config_from_meta({"interpolation": "toolbox"}).interpolation == "toolbox"
+
+
+def test_shot_alone_solves_no_eigenproblem(shape, monkeypatch):
+    from shapecorr.features import spectral
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("an eigenproblem was solved for SHOT alone")
+
+    monkeypatch.setattr(spectral, "laplace_beltrami", refuse)
+    v, f, mesh = shape
+    config = dataclasses.replace(CONFIG, descriptors=("shot",))
+    arrays = cache.precompute_shape(mesh, np.arange(len(v)), config)
+    assert arrays["descriptors"].shape == (len(v), 544) and arrays["evals"].shape == (0,)

@@ -43,7 +43,7 @@ def cache_dir(made, tmp_path):
 
 
 def _config():
-    return cache.PrecomputeConfig(**SETTINGS)
+    return cache.PrecomputeConfig.preset("thesis", **SETTINGS)  # as precomputed_cache
 
 
 def _rerun(dataset, cache_dir):

@@ -44,6 +44,8 @@ FORMAT_VERSION = 4
 # The kept eigenpairs (precompute's CACHE/spectra/) are in mesh units and unchanged since 3.
 SPECTRUM_FORMAT_VERSION = 3
 SPECTRAL_SCALES = ("area", "diameter")
+#: The descriptor blocks computed from the Laplace–Beltrami spectrum (SHOT is not).
+SPECTRAL_BLOCKS = ("gv", "hks", "wks")
 
 
 @dataclass(frozen=True)
@@ -206,10 +208,14 @@ def shape_descriptors(
 ) -> tuple[np.ndarray, np.ndarray, spectral.Spectrum]:
     """The descriptor blocks of ``config`` for one mesh: (V, D) float32, the block name of
     each column (D,), and the spectrum they came from, of the shape scaled to unit area (or
-    unit diameter, by ``config.spectral_scale``)."""
-    if spectrum is None:
-        spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
-    spectrum = spectrum.rescaled(spectral_length(mesh, config.spectral_scale))
+    unit diameter, by ``config.spectral_scale``). Without a spectral block (SHOT alone) no
+    eigenproblem is solved and the spectrum is empty (k = 0)."""
+    if not set(config.descriptors) & set(SPECTRAL_BLOCKS):
+        spectrum = spectral.Spectrum.from_squares(np.zeros(0), np.zeros((mesh.n_vertices, 0)))
+    else:
+        if spectrum is None:
+            spectrum = spectral.laplace_beltrami(mesh, config.n_eigen, mass=config.mass)
+        spectrum = spectrum.rescaled(spectral_length(mesh, config.spectral_scale))
     blocks, names = [], []
     for block in config.descriptors:
         if block == "gv":
