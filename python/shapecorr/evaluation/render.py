@@ -227,19 +227,7 @@ def pair_figure(
     return fig
 
 
-def render_pair_png(
-    path: str | Path,
-    shape_a: tuple,
-    shape_b: tuple,
-    title: str = "",
-    *,
-    labels: tuple[str, str] = ("A", "B"),
-    up="auto",
-    elev: float = 10.0,
-    azim: float = -90.0,
-    size: tuple[float, float] = (9.0, 6.0),
-    dpi: int = 100,
-) -> None:
+def render_pair_png(path: str | Path, shape_a: tuple, shape_b: tuple, title: str = "", **view):
     """Draw two coloured meshes side by side, from the same viewpoint, to a PNG (atomic).
 
     shape_a, shape_b: ``(vertices (V, 3) float, faces (F, 3) int, colors (V, 3|4) uint8)``.
@@ -248,11 +236,10 @@ def render_pair_png(
     :func:`up_axis`), or a pair, one per shape. ``elev`` and ``azim`` (degrees) are the view
     angles as matplotlib's. Both shapes are centred and drawn whole, at one common scale with
     equal aspect (an orthographic view, faces painted far to near, flat-shaded by their
-    normals), axes hidden.
+    normals), axes hidden. ``view`` holds these keywords and ``size`` (inches) and ``dpi``,
+    as :func:`pair_figure` takes them.
     """
-    fig = pair_figure(
-        shape_a, shape_b, title, labels=labels, up=up, elev=elev, azim=azim, size=size, dpi=dpi
-    )
+    fig = pair_figure(shape_a, shape_b, title, **view)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     write_atomic_bytes(Path(path), buf.getvalue())
