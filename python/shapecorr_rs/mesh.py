@@ -41,6 +41,26 @@ def _as_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
+def _count(name: str, value, low: int = 1) -> int:
+    """An integer argument checked before it reaches Rust (where a negative one would be an
+    OverflowError and a huge thread count a pool of that size)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < low:
+        raise ValueError(f"{name} must be at least {low}, got {value}")
+    return int(value)
+
+
+def _threads(threads) -> int | None:
+    """``threads`` checked: None (all cores) or 1 to 1024."""
+    if threads is None:
+        return None
+    n = _count("threads", threads)
+    if n > 1024:
+        raise ValueError(f"threads must be at most 1024, got {n}")
+    return n
+
+
 def validate_mesh(vertices, faces) -> list[MeshIssue]:
     """Every problem of a mesh, one :class:`MeshIssue` per kind; empty when clean.
 
@@ -178,8 +198,9 @@ class Mesh:
         """Geodesic diameter (mesh units) from ``samples`` farthest-point samples, each
         followed by full fast marching, as the GCNN toolbox estimates it. Cached per
         ``samples``; independent of the vertex order."""
+        samples = _count("samples", samples)
         if samples not in self._diameters:
-            self._diameters[samples] = self._native.geodesic_diameter(int(samples))
+            self._diameters[samples] = self._native.geodesic_diameter(samples)
         return self._diameters[samples]
 
     def geodesic_distances(self, sources=None, threads: int | None = None) -> np.ndarray:
@@ -189,7 +210,7 @@ class Mesh:
         src = np.arange(self.n_vertices) if sources is None else np.asarray(sources)
         if src.ndim != 1 or not np.issubdtype(src.dtype, np.integer):
             raise ValueError(f"sources must be a 1-d array of vertex indices, got {src.shape}")
-        return self._native.geodesic_distances(src.astype(np.int64).tolist(), threads)
+        return self._native.geodesic_distances(src.astype(np.int64).tolist(), _threads(threads))
 
     def absolute_radius(self, radius: float, radius_unit: RadiusUnit = "diameter") -> float:
         """A radius in mesh units from one relative to the geodesic diameter, or as given."""
@@ -220,7 +241,7 @@ class Mesh:
     ) -> GeodesicPolar:
         """Distances and polar angles of every geodesic disk (:class:`GeodesicPolar`)."""
         r = self.absolute_radius(radius, radius_unit)
-        out = self._native.local_geodesics(r, angles, threads)
+        out = self._native.local_geodesics(r, angles, _threads(threads))
         n = self.n_vertices
         dist = _csr(out["indptr"], out["indices"], out["dist"], n)
         angle = _csr(out["indptr"], out["indices"], out["angle"], n) if angles else None
@@ -253,8 +274,9 @@ class Mesh:
         arguments.
         """
         r = self.absolute_radius(radius, radius_unit)
+        n_rho, n_theta = _count("n_rho", n_rho), _count("n_theta", n_theta)
         out = self._native.patch_operator(
-            r, n_rho, n_theta, interpolation, sigma_rho, sigma_theta, prune, threads
+            r, n_rho, n_theta, interpolation, sigma_rho, sigma_theta, prune, _threads(threads)
         )
         matrix = sp.csr_array((out["data"], out["indices"], out["indptr"]), shape=out["shape"])
         return PatchOperator(
@@ -289,7 +311,7 @@ class Mesh:
         """SHOT descriptors (Tombari et al. 2010), see :class:`Shot`: 352-d for
         ``n_bins=10``, 544-d for 16. Support radius relative to the diameter by default."""
         r = self.absolute_radius(radius, radius_unit)
-        desc, sparse = self._native.shot(r, n_bins, threads)
+        desc, sparse = self._native.shot(r, _count("n_bins", n_bins), _threads(threads))
         return Shot(descriptors=desc, sparse_support=sparse, radius=r)
 
 

@@ -297,3 +297,22 @@ def test_obj_with_tabs_and_a_latin1_comment_reads(tmp_path):
     rv, rf = sc.read_mesh_arrays(tmp_path / "tabs.obj")
     np.testing.assert_array_equal(rf, f)
     np.testing.assert_array_equal(rv, v)  # parsed in f64, exactly
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda m: m.patch_operator(n_theta=-1),
+        lambda m: m.patch_operator(n_rho=0),
+        lambda m: m.shot(n_bins=-3),
+        lambda m: m.local_geodesics(0.1, threads=-1),
+        lambda m: m.local_geodesics(0.1, threads=100_000),
+        lambda m: m.geodesic_diameter(samples=0),
+        lambda m: m.shot(n_bins=2.5),
+    ],
+    ids=["n_theta", "n_rho", "n_bins", "threads", "many-threads", "samples", "float"],
+)
+def test_a_bad_count_is_a_value_error_naming_it(call):
+    m = sc.Mesh(*octahedron())
+    with pytest.raises(ValueError, match="must be"):
+        call(m)
