@@ -30,6 +30,8 @@ from shapecorr.lab import (
 from shapecorr.runtime import atomic
 
 N_VERTICES = 1000
+#: The meta fields every cache file's reader verifies, for the stand-in files a test writes.
+FAKE = {"name": "a", "key": "0", "n_classes": 10, "format": 4}
 FMAP = fmaps.FmapConfig(k=20, zoomout_to=50, n_eigen=50)
 
 
@@ -177,7 +179,7 @@ def test_an_experiment_with_another_patch_radius_has_its_own_cache_and_run(tmp_p
     # A filled training cache passes its spectral scale on to the test set's precompute.
     train_cache = tmp_path / "cache" / "faust_r3"
     train_cache.mkdir(parents=True)
-    meta = {"config": {"descriptors": ["gv", "hks"]}}  # from before spectral_scale
+    meta = {**FAKE, "config": {"descriptors": ["gv", "hks"]}}  # from before spectral_scale
     atomic.write_atomic_arrays(train_cache / "a-0.npz", {"meta": np.array(json.dumps(meta))})
     pre_test = experiments.commands(remeshed)[0]
     assert pre_test[-4:] == ["--gv-range-from", "cache/faust_r3", "--spectral-scale", "diameter"]
@@ -229,7 +231,7 @@ def test_a_thesis_row_refuses_a_cache_filled_with_the_default_operator(tmp_path,
     # thesis row, keeps its soft operator: planning the row stops rather than train on it
     monkeypatch.chdir(tmp_path)
     (tmp_path / "cache" / "faust").mkdir(parents=True)
-    meta = {"config": {"descriptors": ["gv", "hks", "shot"], "interpolation": "toolbox"}}
+    meta = {**FAKE, "config": {"descriptors": ["gv", "hks", "shot"], "interpolation": "toolbox"}}
     atomic.write_atomic_arrays(
         tmp_path / "cache" / "faust" / "a-0.npz", {"meta": np.array(json.dumps(meta))}
     )
