@@ -51,6 +51,7 @@ fn geometry(c: &mut Criterion) {
             n_theta: 16,
             radius: 0.01 * diameter,
             interpolation,
+            max_entries: None,
         };
         let op = patch_operator(&mesh, &graph, &params).unwrap();
         let bytes = op.data.len() * 4 + op.indices.len() * 4 + op.indptr.len() * 4;

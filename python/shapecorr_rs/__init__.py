@@ -6,7 +6,7 @@ sparse GCNN patch operators (:class:`PatchOperator`) and SHOT descriptors, compu
 parallel in Rust with the GIL released.
 """
 
-from .errors import MeshError, MeshIssue, MeshReadError
+from .errors import MeshError, MeshIssue, MeshReadError, OperatorTooLarge
 from .mesh import GeodesicPolar, Mesh, RepairReport, Shot, repair_mesh, validate_mesh
 from .mesh_io import load_mesh, read_mesh_arrays
 from .patch import PatchOperator
@@ -17,6 +17,7 @@ __all__ = [
     "MeshError",
     "MeshIssue",
     "MeshReadError",
+    "OperatorTooLarge",
     "PatchOperator",
     "RepairReport",
     "Shot",

@@ -49,6 +49,7 @@ class Mesh:
         sigma_theta: float = 1.0,
         prune: float = 0.01,
         threads: int | None = None,
+        max_entries: int | None = None,
     ) -> dict: ...
     def laplacian(
         self, mass: str = "voronoi"

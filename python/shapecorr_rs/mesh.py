@@ -8,6 +8,7 @@ default, as the GCNN papers state them) or in the mesh's own units (``"absolute"
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Literal
 
@@ -15,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import _native
-from .errors import MeshError, MeshIssue
+from .errors import BUILD_PEAK_FACTOR, BYTES_PER_ENTRY, MeshError, MeshIssue, OperatorTooLarge
 from .patch import PatchOperator
 
 RadiusUnit = Literal["diameter", "absolute"]
@@ -59,6 +60,46 @@ def _threads(threads) -> int | None:
     if n > 1024:
         raise ValueError(f"threads must be at most 1024, got {n}")
     return n
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to new allocations now: ``MemAvailable`` of
+    ``/proc/meminfo`` on Linux (free pages and reclaimable cache), else the free pages of
+    ``os.sysconf``, else None where the system does not say."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def default_operator_budget(interpolation: str = "soft") -> int | None:
+    """The default ``max_bytes`` of :meth:`Mesh.patch_operator`: half the available memory
+    over the build's peak factor (``errors.BUILD_PEAK_FACTOR``; so the build peaks at about
+    half of what is free), or None (no limit) where the available memory is unknown."""
+    free = available_memory()
+    factor = BUILD_PEAK_FACTOR.get(interpolation, max(BUILD_PEAK_FACTOR.values()))
+    return None if free is None or free <= 0 else int(free / 2 / factor)
+
+
+def _max_entries(max_bytes, interpolation: str) -> int | None:
+    if isinstance(max_bytes, str) and max_bytes == "auto":
+        max_bytes = default_operator_budget(interpolation)
+    if max_bytes is None:
+        return None
+    if isinstance(max_bytes, bool) or not isinstance(
+        max_bytes, int | float | np.integer | np.floating
+    ):
+        raise ValueError(f"max_bytes must be a number of bytes, 'auto' or None, got {max_bytes!r}")
+    if not max_bytes >= 0:
+        raise ValueError(f"max_bytes must be non-negative, got {max_bytes}")
+    return int(min(max_bytes, 2.0**62) // BYTES_PER_ENTRY)
 
 
 def validate_mesh(vertices, faces) -> list[MeshIssue]:
@@ -259,6 +300,7 @@ class Mesh:
         sigma_theta: float = 1.0,
         prune: float = 0.01,
         threads: int | None = None,
+        max_bytes: float | Literal["auto"] | None = "auto",
     ) -> PatchOperator:
         """The sparse patch operator of a geodesic CNN (:class:`PatchOperator`).
 
@@ -272,12 +314,48 @@ class Mesh:
         sharing itself among the rings and among the rays, the centre left out, rows that
         nothing reaches left empty; ``docs/geometry.md``), and ignores the three softness
         arguments.
+
+        ``max_bytes`` bounds the operator's size (8 bytes a non-zero: int32 index, float32
+        weight): the build counts non-zeros as the rows of its centres are made, in an order
+        spread over the mesh, and stops as soon as they pass the budget, raising
+        :class:`~shapecorr_rs.errors.OperatorTooLarge` (a ``MemoryError``) with the
+        projected size and a radius that would fit, before the operator is assembled.
+        ``"auto"`` (the default) is :func:`default_operator_budget`, half the available
+        memory over the build's peak factor (2.6 for soft, 4.7 for the others); ``None``
+        builds whatever the size.
         """
         r = self.absolute_radius(radius, radius_unit)
         n_rho, n_theta = _count("n_rho", n_rho), _count("n_theta", n_theta)
-        out = self._native.patch_operator(
-            r, n_rho, n_theta, interpolation, sigma_rho, sigma_theta, prune, _threads(threads)
-        )
+        max_entries = _max_entries(max_bytes, interpolation)
+        try:
+            out = self._native.patch_operator(
+                r,
+                n_rho,
+                n_theta,
+                interpolation,
+                sigma_rho,
+                sigma_theta,
+                prune,
+                _threads(threads),
+                max_entries,
+            )
+        except OperatorTooLarge as e:
+            raise OperatorTooLarge(
+                e.projected_entries,
+                e.budget_entries,
+                radius,
+                e.entries_so_far,
+                e.vertices_done,
+                e.vertices,
+                unit="of the diameter" if radius_unit == "diameter" else "mesh units",
+                # The centre alone reaches every soft bin, a barycentric bin takes up to
+                # three weights whatever the radius, toolbox rows without neighbours are empty.
+                floor_entries={
+                    "soft": e.vertices * n_rho * n_theta,
+                    "barycentric": e.projected_entries,
+                }.get(interpolation, 0),
+                peak_factor=BUILD_PEAK_FACTOR.get(interpolation, 1.0),
+            ) from None
         matrix = sp.csr_array((out["data"], out["indices"], out["indptr"]), shape=out["shape"])
         return PatchOperator(
             matrix=matrix,

@@ -70,6 +70,37 @@ fn mesh_error(py: Python<'_>, issues: &[Issue]) -> PyErr {
     }
 }
 
+/// A `PatchError` as Python sees it: over the budget, `shapecorr_rs.errors.OperatorTooLarge`
+/// (a `MemoryError`); anything else, `ValueError`.
+fn patch_error(py: Python<'_>, e: patch::PatchError, radius: f64) -> PyErr {
+    if let patch::PatchError::OverBudget {
+        entries_so_far,
+        vertices_done,
+        vertices,
+        projected_entries,
+        budget,
+    } = e
+    {
+        let raised = py
+            .import("shapecorr_rs.errors")
+            .and_then(|m| m.getattr("OperatorTooLarge"))
+            .and_then(|c| {
+                c.call1((
+                    projected_entries,
+                    budget,
+                    radius,
+                    entries_so_far,
+                    vertices_done,
+                    vertices,
+                ))
+            });
+        if let Ok(err) = raised {
+            return PyErr::from_value(err);
+        }
+    }
+    PyValueError::new_err(e.to_string())
+}
+
 /// Problems of a mesh as (kind, first index, count, message) tuples; empty when clean.
 #[pyfunction]
 fn validate_mesh(
@@ -260,8 +291,9 @@ impl PyMesh {
     }
 
     /// The patch operator as CSR pieces (int32 indptr and indices, float32 data) and its
-    /// diagnostics. `radius` is absolute.
-    #[pyo3(signature = (radius, n_rho=5, n_theta=16, interpolation="soft", sigma_rho=1.0, sigma_theta=1.0, prune=0.01, threads=None))]
+    /// diagnostics. `radius` is absolute. With `max_entries`, a build whose rows pass that
+    /// many non-zeros stops early with `shapecorr_rs.errors.OperatorTooLarge`.
+    #[pyo3(signature = (radius, n_rho=5, n_theta=16, interpolation="soft", sigma_rho=1.0, sigma_theta=1.0, prune=0.01, threads=None, max_entries=None))]
     #[allow(clippy::too_many_arguments)]
     fn patch_operator<'py>(
         &self,
@@ -274,6 +306,7 @@ impl PyMesh {
         sigma_theta: f64,
         prune: f64,
         threads: Option<usize>,
+        max_entries: Option<usize>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let interpolation = match interpolation {
             "soft" => Interpolation::Soft {
@@ -294,11 +327,12 @@ impl PyMesh {
             n_theta,
             radius,
             interpolation,
+            max_entries,
         };
         let op = heavy(py, threads, || {
             patch::patch_operator(&self.mesh, &self.graph, &params)
         })?
-        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+        .map_err(|e| patch_error(py, e, radius))?;
         let d = PyDict::new(py);
         d.set_item("shape", (op.n_rows, op.n_cols))?;
         d.set_item("indptr", PyArray1::from_vec(py, op.indptr))?;

@@ -572,7 +572,7 @@ pub fn all_disks(graph: &Graph, n_vertices: usize, radius: f64, with_angles: boo
     out
 }
 
-fn sort_disk(d: Disk) -> Disk {
+pub(crate) fn sort_disk(d: Disk) -> Disk {
     let mut order: Vec<usize> = (0..d.vertices.len()).collect();
     order.sort_unstable_by_key(|&i| d.vertices[i]);
     Disk {

@@ -24,10 +24,11 @@
 //!
 //! Ring centres are ρ_r = (r + ½)·ρ₀/Nρ and ray directions θ_t = 2π·t/Nθ.
 
-use crate::fast_marching::{all_disks, Disks, Graph};
+use crate::fast_marching::{all_disks, march, sort_disk, Disks, Graph, Scratch};
 use crate::mesh::Mesh;
 use rayon::prelude::*;
 use std::f64::consts::TAU;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// How a bin centre takes its value from the disk's vertices.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -81,6 +82,10 @@ pub struct PatchParams {
     /// Disk radius ρ₀, absolute (mesh units).
     pub radius: f64,
     pub interpolation: Interpolation,
+    /// Budget of non-zeros: the build stops with [`PatchError::OverBudget`] as soon as the
+    /// rows made so far hold more, before the operator is assembled. `None`: no budget
+    /// (only the 32-bit index limit).
+    pub max_entries: Option<usize>,
 }
 
 /// Most bins per disk (n_rho · n_theta); the thesis uses 80.
@@ -97,6 +102,21 @@ pub enum PatchError {
     Soft(Interpolation),
     #[error("the operator would have {0} rows or non-zeros, more than a 32-bit index can address")]
     TooLarge(usize),
+    /// The rows of `vertices_done` of the `vertices` centres (an even sample of the mesh)
+    /// held `entries_so_far` non-zeros; at that rate the whole operator would hold
+    /// `projected_entries`, more than `budget` (refused by a probe before the disks are
+    /// marched when more than twice it, else as soon as the rows made pass it).
+    #[error(
+        "the patch operator would have about {projected_entries} non-zeros, more than the budget of \
+         {budget} ({entries_so_far} in the rows of {vertices_done} of {vertices} centres)"
+    )]
+    OverBudget {
+        entries_so_far: usize,
+        vertices_done: usize,
+        vertices: usize,
+        projected_entries: usize,
+        budget: usize,
+    },
 }
 
 /// A CSR patch operator and what was unusual about its disks.
@@ -131,6 +151,9 @@ pub fn patch_operator(mesh: &Mesh, graph: &Graph, params: &PatchParams) -> Resul
         Interpolation::Barycentric => params.radius + 2.0 * mesh.mean_edge_length(),
         Interpolation::Toolbox { reach, .. } => reach * params.radius,
     };
+    if let Some(budget) = params.max_entries {
+        probe(mesh, graph, params, reach, budget)?;
+    }
     let mut disks = all_disks(graph, mesh.n_vertices(), reach, true);
     if reach > params.radius {
         // Empty and truncated mean the same as for soft disks: judged within the radius.
@@ -183,40 +206,58 @@ pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<Pa
         return Err(PatchError::TooLarge(n.saturating_mul(bins)));
     }
     let areas = mesh.vertex_areas();
-    let per_centre: Vec<Rows> = (0..n)
+    // Centres are visited in a strided order, so that the rows made before a stop are an
+    // even sample of the mesh and entries_so_far · V / vertices_done projects the total.
+    let stride = spread_stride(n);
+    let limit = params.max_entries.unwrap_or(usize::MAX).min(i32::MAX as usize);
+    let entries = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let visited: Result<Vec<Rows>, ()> = (0..n)
         .into_par_iter()
         .with_min_len(32)
-        .map_init(Vec::new, |scratch: &mut Vec<f64>, i| {
+        .map_init(Vec::new, |scratch: &mut Vec<f64>, k| {
+            if stop.load(Ordering::Relaxed) {
+                return Err(());
+            }
+            let i = (k * stride) % n;
             let range = disks.offsets[i]..disks.offsets[i + 1];
             let members = &disks.vertices[range.clone()];
             let rho = &disks.dist[range.clone()];
             let theta = &disks.angle[range];
-            match params.interpolation {
-                Interpolation::Soft {
-                    sigma_rho,
-                    sigma_theta,
-                    prune,
-                } => soft_rows(
-                    i as u32,
-                    members,
-                    rho,
-                    theta,
-                    &areas,
-                    params,
-                    (sigma_rho, sigma_theta, prune),
-                    scratch,
-                ),
-                Interpolation::Barycentric => barycentric_rows(i as u32, members, rho, theta, params),
-                Interpolation::Toolbox { fhs, fha, .. } => {
-                    toolbox_rows(i as u32, members, rho, theta, &areas, params, (fhs, fha), scratch)
-                }
+            let rows = rows_of(i as u32, members, rho, theta, &areas, params, scratch);
+            done.fetch_add(1, Ordering::Relaxed);
+            if entries.fetch_add(rows.entries.len(), Ordering::Relaxed) + rows.entries.len() > limit {
+                stop.store(true, Ordering::Relaxed);
+                return Err(());
             }
+            Ok(rows)
         })
         .collect();
-    let nnz: usize = per_centre.iter().map(|r| r.entries.len()).sum();
-    if nnz > i32::MAX as usize {
-        return Err(PatchError::TooLarge(nnz));
+    let Ok(visited) = visited else {
+        let (entries_so_far, vertices_done) = (entries.into_inner(), done.into_inner());
+        let projected_entries = (entries_so_far as f64 * n as f64 / vertices_done.max(1) as f64) as usize;
+        return Err(match params.max_entries {
+            Some(budget) if entries_so_far > budget => PatchError::OverBudget {
+                entries_so_far,
+                vertices_done,
+                vertices: n,
+                projected_entries,
+                budget,
+            },
+            _ => PatchError::TooLarge(projected_entries.max(entries_so_far)),
+        });
+    };
+    // Back to vertex order: centre i was visited at k with i = k·stride mod n.
+    let mut slot = vec![0u32; n];
+    for k in 0..n {
+        slot[(k * stride) % n] = k as u32;
     }
+    let mut visited: Vec<Option<Rows>> = visited.into_iter().map(Some).collect();
+    let per_centre = slot
+        .iter()
+        .map(|&k| visited[k as usize].take().expect("each centre once"));
+    let nnz = entries.into_inner();
     let mut op = PatchOperator {
         n_rows: n * bins,
         n_cols: n,
@@ -243,6 +284,112 @@ pub fn from_disks(mesh: &Mesh, disks: &Disks, params: &PatchParams) -> Result<Pa
         op.skipped_chart_points += rows.skipped_points;
     }
     Ok(op)
+}
+
+/// The rows of centre `centre` from its disk (members sorted by vertex).
+fn rows_of(
+    centre: u32,
+    members: &[u32],
+    rho: &[f64],
+    theta: &[f64],
+    areas: &[f64],
+    params: &PatchParams,
+    scratch: &mut Vec<f64>,
+) -> Rows {
+    match params.interpolation {
+        Interpolation::Soft {
+            sigma_rho,
+            sigma_theta,
+            prune,
+        } => soft_rows(
+            centre,
+            members,
+            rho,
+            theta,
+            areas,
+            params,
+            (sigma_rho, sigma_theta, prune),
+            scratch,
+        ),
+        Interpolation::Barycentric => barycentric_rows(centre, members, rho, theta, params),
+        Interpolation::Toolbox { fhs, fha, .. } => {
+            toolbox_rows(centre, members, rho, theta, areas, params, (fhs, fha), scratch)
+        }
+    }
+}
+
+/// Centres a budgeted build samples before it marches every disk.
+const PROBE_CENTRES: usize = 1000;
+
+/// Before every disk is marched (minutes and gigabytes on a large mesh), the rows of
+/// `PROBE_CENTRES` centres spread over the mesh project the operator's size; one projected
+/// past twice the budget is refused at once. Meshes under 8 probes are left to the build's
+/// own count.
+fn probe(
+    mesh: &Mesh,
+    graph: &Graph,
+    params: &PatchParams,
+    reach: f64,
+    budget: usize,
+) -> Result<(), PatchError> {
+    let n = mesh.n_vertices();
+    if n < 8 * PROBE_CENTRES {
+        return Ok(());
+    }
+    let stride = spread_stride(n);
+    let areas = mesh.vertex_areas();
+    let entries: usize = (0..PROBE_CENTRES)
+        .into_par_iter()
+        .with_min_len(PROBE_CENTRES / 16)
+        .map_init(
+            || (Scratch::new(n), Vec::new()),
+            |(marching, scratch), k| {
+                let i = ((k * stride) % n) as u32;
+                let disk = sort_disk(march(graph, i, reach, true, marching));
+                let rows = rows_of(
+                    i,
+                    &disk.vertices,
+                    &disk.dist,
+                    &disk.angle,
+                    &areas,
+                    params,
+                    scratch,
+                );
+                rows.entries.len()
+            },
+        )
+        .sum();
+    let projected_entries = (entries as f64 * n as f64 / PROBE_CENTRES as f64) as usize;
+    if projected_entries / 2 > budget {
+        return Err(PatchError::OverBudget {
+            entries_so_far: entries,
+            vertices_done: PROBE_CENTRES,
+            vertices: n,
+            projected_entries,
+            budget,
+        });
+    }
+    Ok(())
+}
+
+/// A stride coprime to `n` near n/φ: k ↦ k·stride mod n visits every centre once, and any
+/// run of consecutive k spreads over the whole vertex range.
+fn spread_stride(n: usize) -> usize {
+    fn gcd(a: usize, b: usize) -> usize {
+        if b == 0 {
+            a
+        } else {
+            gcd(b, a % b)
+        }
+    }
+    if n <= 2 {
+        return 1;
+    }
+    let mut s = ((n as f64 * 0.618_033_988_7) as usize).max(1);
+    while gcd(s, n) != 1 {
+        s += 1;
+    }
+    s
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -563,6 +710,7 @@ mod tests {
                 n_theta: 16,
                 radius: 3.0,
                 interpolation,
+                max_entries: None,
             };
             let op = patch_operator(&mesh, &graph, &p).unwrap();
             assert_eq!(op.n_rows, 400 * 80);
@@ -587,6 +735,7 @@ mod tests {
             n_theta: 16,
             radius: 3.0,
             interpolation: Interpolation::TOOLBOX,
+            max_entries: None,
         };
         let op = patch_operator(&mesh, &graph, &p).unwrap();
         assert_eq!(op.n_rows, 400 * 80);
@@ -618,6 +767,7 @@ mod tests {
             n_theta: 16,
             radius: 1.0,
             interpolation: Interpolation::TOOLBOX,
+            max_entries: None,
         };
         let op = from_disks(&mesh, &disks, &p).unwrap();
         let row = |r: usize, t: usize| {
@@ -642,6 +792,92 @@ mod tests {
     }
 
     #[test]
+    fn a_budget_stops_the_build_early_and_projects_the_total() {
+        let mesh = bumpy_plane(30);
+        let graph = Graph::new(&mesh);
+        for interpolation in [
+            Interpolation::SOFT,
+            Interpolation::Barycentric,
+            Interpolation::TOOLBOX,
+        ] {
+            let mut p = PatchParams {
+                n_rho: 5,
+                n_theta: 16,
+                radius: 4.0,
+                interpolation,
+                max_entries: None,
+            };
+            let full = patch_operator(&mesh, &graph, &p).unwrap();
+            let nnz = full.data.len();
+            p.max_entries = Some(nnz / 20);
+            match patch_operator(&mesh, &graph, &p) {
+                Err(PatchError::OverBudget {
+                    entries_so_far,
+                    vertices_done,
+                    vertices,
+                    projected_entries,
+                    budget,
+                }) => {
+                    assert_eq!((vertices, budget), (900, nnz / 20));
+                    assert!(entries_so_far > budget);
+                    assert!(
+                        vertices_done < vertices / 3,
+                        "{interpolation:?}: {vertices_done} done"
+                    );
+                    let ratio = projected_entries as f64 / nnz as f64;
+                    assert!(
+                        (0.6..1.6).contains(&ratio),
+                        "{interpolation:?}: projected {ratio} of nnz"
+                    );
+                }
+                other => panic!("{interpolation:?}: expected OverBudget, got {other:?}"),
+            }
+            // A budget the operator fits: the same operator as without one.
+            p.max_entries = Some(nnz);
+            let op = patch_operator(&mesh, &graph, &p).unwrap();
+            assert_eq!(
+                (&op.indptr, &op.indices, &op.data),
+                (&full.indptr, &full.indices, &full.data)
+            );
+        }
+    }
+
+    #[test]
+    fn a_large_mesh_far_over_budget_is_refused_by_the_probe() {
+        let mesh = bumpy_plane(100);
+        let graph = Graph::new(&mesh);
+        let mut p = PatchParams {
+            n_rho: 5,
+            n_theta: 16,
+            radius: 3.0,
+            interpolation: Interpolation::SOFT,
+            max_entries: None,
+        };
+        let nnz = patch_operator(&mesh, &graph, &p).unwrap().data.len();
+        p.max_entries = Some(nnz / 10);
+        match patch_operator(&mesh, &graph, &p) {
+            Err(PatchError::OverBudget {
+                vertices_done,
+                projected_entries,
+                ..
+            }) => {
+                assert_eq!(vertices_done, PROBE_CENTRES);
+                let ratio = projected_entries as f64 / nnz as f64;
+                assert!((0.8..1.25).contains(&ratio), "projected {ratio} of nnz");
+            }
+            other => panic!("expected OverBudget, got {other:?}"),
+        }
+        // Within twice the budget the probe lets the build's own count decide.
+        p.max_entries = Some(nnz * 2 / 3);
+        assert!(matches!(
+            patch_operator(&mesh, &graph, &p),
+            Err(PatchError::OverBudget { vertices_done, .. }) if vertices_done > PROBE_CENTRES
+        ));
+        p.max_entries = Some(nnz);
+        assert_eq!(patch_operator(&mesh, &graph, &p).unwrap().data.len(), nnz);
+    }
+
+    #[test]
     fn bad_parameters_are_rejected() {
         let mesh = bumpy_plane(5);
         let graph = Graph::new(&mesh);
@@ -650,6 +886,7 @@ mod tests {
             n_theta: 16,
             radius: f64::NAN,
             interpolation: Interpolation::SOFT,
+            max_entries: None,
         };
         assert!(matches!(
             patch_operator(&mesh, &graph, &p),
@@ -672,6 +909,7 @@ mod tests {
             n_theta: 4,
             radius: 0.1,
             interpolation: Interpolation::SOFT,
+            max_entries: None,
         };
         let op = patch_operator(&mesh, &graph, &p).unwrap();
         assert_eq!(op.empty.len(), 36);
