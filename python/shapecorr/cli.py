@@ -39,6 +39,7 @@ from shapecorr import cache
 from shapecorr.data import datasets
 from shapecorr.runtime.interrupt import StopAtCheckpoint
 from shapecorr.runtime.memory import prefer_huge_pages
+from shapecorr_rs.errors import OperatorTooLarge
 
 
 def load_dataset(name: str) -> datasets.Dataset:
@@ -179,6 +180,7 @@ def precompute_command(ns: argparse.Namespace) -> int:
         shard=ns.shard,
         threads=ns.threads,
         gv_range_from=ns.gv_range_from,
+        max_bytes=None if ns.force else "auto",
     )
 
 
@@ -492,6 +494,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--jobs", type=int, default=1, help="worker processes")
     p.add_argument(
+        "--force",
+        action="store_true",
+        help="build patch operators beyond the memory budget (half the available memory "
+        "over the build's peak; a shape over it fails naming a radius that fits)",
+    )
+    p.add_argument(
         "--shard", type=_shard, default=(0, 1), help="K/N: this machine's share (default: 0/1)"
     )
     p.add_argument(
@@ -645,7 +653,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--force",
         action="store_true",
-        help="replace the outputs of an earlier match of A and B (never an input mesh)",
+        help="replace the outputs of an earlier match of A and B (never an input mesh), and "
+        "build patch operators beyond the memory budget",
     )
 
     o = command(
@@ -710,7 +719,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with subnormals:
             return commands_by_name[ns.command](ns)
-    except (ValueError, OSError, KeyError, RuntimeError, ImportError) as e:
+    except (ValueError, OSError, KeyError, RuntimeError, ImportError, OperatorTooLarge) as e:
         if debug:
             raise
         print(

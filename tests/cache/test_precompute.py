@@ -180,3 +180,15 @@ def test_a_cache_of_other_settings_is_refused_and_left_as_it_was(folder, tmp_pat
         run(folder, out, "--radius", "0.04", "--descriptors", "hks")
     assert sorted(p.name for p in out.glob("*.npz")) == before
     assert cache.CacheDir(out).config().interpolation == "soft"  # --preset thesis
+
+
+def test_a_shape_whose_operator_is_over_the_budget_fails_naming_a_radius(folder, tmp_path):
+    from shapecorr import cache
+    from shapecorr.cache.driver import precompute
+
+    config = cache.PrecomputeConfig.preset("thesis", n_eigen=20)
+    report = precompute(str(folder), tmp_path / "c", config, max_bytes=1e4)
+    assert not report.ok and report.failed
+    why = next(iter(report.failed.values()))
+    assert "OperatorTooLarge" in why and "radius" in why
+    assert precompute(str(folder), tmp_path / "d", config, max_bytes=None).ok

@@ -40,10 +40,17 @@ def _keep_spectrum(args: tuple) -> None:
 
 
 def _precompute_one(args: tuple) -> Report:
-    name, out, config, index, n_samples, threads, gv_range = args
+    name, out, config, index, n_samples, threads, gv_range, max_bytes = args
     dataset = _worker_dataset(name)
     return precompute_dataset(
-        dataset, out, config, (index, n_samples), threads, progress=False, gv_range=gv_range
+        dataset,
+        out,
+        config,
+        (index, n_samples),
+        threads,
+        progress=False,
+        gv_range=gv_range,
+        max_bytes=max_bytes,
     )
 
 
@@ -74,6 +81,7 @@ def precompute(
     shard: tuple[int, int] = (0, 1),
     threads: int | None = None,
     gv_range_from: str | os.PathLike | None = None,
+    max_bytes: float | str | None = "auto",
 ) -> Report:
     """Precompute ``dataset`` (a name of :func:`shapecorr.data.datasets.by_name` or a folder
     of meshes) into the cache folder ``out`` with ``config``; return what was written,
@@ -82,7 +90,9 @@ def precompute(
     jobs: worker processes (1: this process); shard: (K, N), this machine's share, every Nth
     shape from the Kth; threads: Rust threads per worker (default: the cores shared between
     the workers); gv_range_from: a training cache whose geometry-vector range this cache
-    reuses (a test set precomputed apart from its training set). Raises KeyError,
+    reuses (a test set precomputed apart from its training set); max_bytes: the bound of
+    each patch operator (:meth:`shapecorr_rs.Mesh.patch_operator`; a shape over it fails,
+    named, with a radius that fits; None: no bound). Raises KeyError,
     FileNotFoundError or ValueError for an unknown dataset, a missing file, or a cache in
     ``out`` of another dataset or other settings."""
     start = time.perf_counter()
@@ -103,11 +113,16 @@ def precompute(
             map_in_processes(jobs, _keep_spectrum, tasks, "spectra (gv range)")
         fit_gv_range(loaded, out, config)
     if jobs <= 1:
-        reports = [precompute_dataset(loaded, out, config, (k, n), threads, gv_range=gv_range)]
+        reports = [
+            precompute_dataset(
+                loaded, out, config, (k, n), threads, gv_range=gv_range, max_bytes=max_bytes
+            )
+        ]
     else:
         n_samples = len(loaded.samples)
         tasks = [
-            (dataset, out, config, i, n_samples, threads, gv_range) for i in range(k, n_samples, n)
+            (dataset, out, config, i, n_samples, threads, gv_range, max_bytes)
+            for i in range(k, n_samples, n)
         ]
         reports = map_in_processes(jobs, _precompute_one, tasks, "precompute")
     total = Report()

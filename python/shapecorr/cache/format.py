@@ -240,8 +240,11 @@ def precompute_shape(
     gv_range: float | None = None,
     threads: int | None = None,
     spectrum: spectral.Spectrum | None = None,
+    max_bytes: float | str | None = "auto",
 ) -> dict[str, np.ndarray]:
     """The arrays of one cached sample (see the module docstring) for a validated mesh.
+    ``max_bytes`` bounds the patch operator (:meth:`shapecorr_rs.Mesh.patch_operator`: a
+    larger one raises ``OperatorTooLarge`` naming a radius that fits; None builds it).
 
     Spectral descriptors are computed on the shape scaled to unit surface area (or unit
     geodesic diameter, by ``config.spectral_scale``), and ``evals`` are in those units.
@@ -261,6 +264,7 @@ def precompute_shape(
         n_theta=config.n_theta,
         interpolation=config.interpolation,
         threads=threads,
+        max_bytes=max_bytes,
     )
     m = op.matrix
     return {

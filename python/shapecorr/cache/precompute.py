@@ -275,6 +275,7 @@ def precompute_dataset(
     log: Callable[[str], None] = lambda m: tqdm.write(m, file=sys.stderr),
     progress: bool = True,
     gv_range: float | None = None,
+    max_bytes: float | str | None = "auto",
 ) -> Report:
     """Precompute every sample of shard ``k`` of ``n`` (samples k, k + n, …) into ``out``,
     with a progress bar on stderr unless ``progress`` is False; failures go to ``log``.
@@ -316,7 +317,9 @@ def precompute_dataset(
                 log(f"[{i + 1}/{len(mine)}] {bad}: writing it again")
             t = time.perf_counter()
             spectrum = _kept_spectrum(_spectrum_path(sample, out, v, f, config), mesh.n_vertices)
-            arrays = cache.precompute_shape(mesh, labels, config, gv_range, threads, spectrum)
+            arrays = cache.precompute_shape(
+                mesh, labels, config, gv_range, threads, spectrum, max_bytes
+            )
             meta = {
                 "key": key,
                 "name": sample.name,
@@ -333,7 +336,8 @@ def precompute_dataset(
             if bad is not None:
                 report.repaired.append(path.name)
             bar.set_postfix_str(f"{sample.name} {time.perf_counter() - t:.1f} s")
-        except (OSError, ValueError, RuntimeError) as e:  # MeshError is a ValueError
+        # MeshError is a ValueError; OperatorTooLarge names a radius that fits
+        except (OSError, ValueError, RuntimeError, sc.OperatorTooLarge) as e:
             report.failed[sample.name] = f"{type(e).__name__}: {e}"
             log(f"[{i + 1}/{len(mine)}] {sample.name}: FAILED {e}")
     report.seconds = time.perf_counter() - start

@@ -111,11 +111,12 @@ class Match:
     b_to_ref: np.ndarray
 
 
-def _shape_input(mesh: sc.Mesh, model: TrainedModel, threads: int | None):
+def _shape_input(mesh: sc.Mesh, model: TrainedModel, threads: int | None, max_bytes="auto"):
     meta = model.cache_meta
     config = cache.config_from_meta(meta["precompute"])
+    labels = np.full(mesh.n_vertices, -1)
     arrays = cache.precompute_shape(
-        mesh, np.full(mesh.n_vertices, -1), config, meta.get("gv_range"), threads
+        mesh, labels, config, meta.get("gv_range"), threads, max_bytes=max_bytes
     )
     shape = tuple(int(x) for x in arrays["patch_shape"])
     import scipy.sparse as sp
@@ -128,12 +129,17 @@ def _shape_input(mesh: sc.Mesh, model: TrainedModel, threads: int | None):
 
 
 def match_meshes(
-    mesh_a: sc.Mesh, mesh_b: sc.Mesh, model: TrainedModel, threads: int | None = None
+    mesh_a: sc.Mesh,
+    mesh_b: sc.Mesh,
+    model: TrainedModel,
+    threads: int | None = None,
+    max_bytes: float | str | None = "auto",
 ) -> Match:
-    """Map every vertex of A to a vertex of B through the model's reference shape."""
+    """Map every vertex of A to a vertex of B through the model's reference shape;
+    ``max_bytes`` bounds each patch operator (:meth:`shapecorr_rs.Mesh.patch_operator`)."""
     logp = []
     for mesh in (mesh_a, mesh_b):
-        desc, names, op = _shape_input(mesh, model, threads)
+        desc, names, op = _shape_input(mesh, model, threads, max_bytes)
         logp.append(model.log_probs(desc, names, op))
     a_ref = logp[0].argmax(dim=1)
     ref_to_b = logp[1].argmax(dim=0)  # for each reference vertex, the likeliest vertex of B
@@ -193,14 +199,15 @@ def match_files(
     side, labelled A and B, with the mesh axis ``up`` vertical (``auto``: each shape's
     tallest axis, right for standing people; a pair gives one per shape;
     :func:`shapecorr.evaluation.render.render_pair_png`). An output that exists already is
-    refused (:class:`OutputExistsError`) unless ``force``; an input never is overwritten.
+    refused (:class:`OutputExistsError`) unless ``force``, which also builds patch operators
+    beyond the memory budget; an input never is overwritten.
     Everything is checked before the model runs."""
     outputs = match_outputs(path_a, path_b, out_dir)
     _check_outputs(outputs, (path_a, path_b, model_path), force)
     a, b = sc.load_mesh(path_a), sc.load_mesh(path_b)
     model = TrainedModel.load(model_path, device)
     with torch.inference_mode():
-        m = match_meshes(a, b, model, threads)
+        m = match_meshes(a, b, model, threads, None if force else "auto")
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     name_a, name_b = Path(path_a).stem, Path(path_b).stem
     text = "".join(f"{i}\n" for i in m.a_to_b)
