@@ -119,3 +119,43 @@ def test_export_writes_the_dataset_through_the_library(monkeypatch, tmp_path, ca
     monkeypatch.undo()
     with pytest.raises(SystemExit, match="unknown dataset"):
         cli.main(["export", "nowhere", "--out", str(tmp_path / "x")])
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train", "--epochs", "0"],
+        ["train", "--lr", "nan"],
+        ["train", "--device", "bogus"],
+        ["precompute", "--threads", "-1"],
+        ["precompute", "--threads", "100000"],
+        ["precompute", "--radius", "0"],
+        ["precompute", "--radius", "nan"],
+        ["precompute", "--jobs", "0"],
+        ["train", "--operator-memory", "-1"],
+        ["baseline", "forest", "--jobs", "0"],
+    ],
+)
+def test_a_value_out_of_range_is_a_usage_error_before_any_work(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"argument --{argv[-2].lstrip('-')}" in err and "Traceback" not in err
+
+
+def test_an_out_that_is_a_file_is_a_usage_error(tmp_path, capsys):
+    target = tmp_path / "taken"
+    target.write_text("mine")
+    with pytest.raises(SystemExit) as e:
+        cli.main(["export", "--out", str(target)])
+    assert e.value.code == 2 and target.read_text() == "mine"
+
+
+def test_a_failed_command_is_one_line_and_exit_1_and_debug_shows_the_traceback(tmp_path, capsys):
+    missing = str(tmp_path / "nowhere")
+    assert cli.main(["report", "--results", missing]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"shapecorr report: no records folder {missing}")
+    with pytest.raises(FileNotFoundError):
+        cli.main(["report", "--results", missing, "--debug"])

@@ -115,7 +115,12 @@ def render(
     """The text of ``docs/results.md`` (``out``; links are relative to it): for each table,
     the thesis's number beside ours, how each run was made, the notes of the recorded runs
     (``RESULTS/ID/notes.md``, placeholders filled, :mod:`shapecorr.lab.records`) and, with
-    ``plots``, the Princeton curves of the recorded runs (written as ``RESULTS/table_*.png``)."""
+    ``plots``, the Princeton curves of the recorded runs (written as ``RESULTS/table_*.png``).
+    A ``results`` folder that does not exist is a FileNotFoundError, not an empty report."""
+    if not Path(results).is_dir():
+        raise FileNotFoundError(
+            f"no records folder {results} (`shapecorr experiment ID` records into docs/results)"
+        )
     results = Path(results)
     out = Path(out or results.parent / "results.md")
     records = _records(results)
