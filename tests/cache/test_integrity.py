@@ -339,3 +339,21 @@ def test_out_of_range_labels_are_refused_at_precompute(tmp_path):
         f"{d / 'shape1.ply'}: label 99999 at vertex 7 is outside [-1, {len(v)})"
         in (report.failed["shape1"])
     )
+
+
+def test_the_precompute_command_repairs_a_truncated_sample_too(cache_dir, dataset, tmp_path):
+    # through the driver that `shapecorr precompute` runs, which first reads the folder's
+    # settings: an unreadable file there must not stop the repair
+    from shapecorr.cache.driver import precompute
+    from shapecorr.data.export import export_dataset
+
+    meshes = tmp_path / "meshes"
+    export_dataset(dataset, meshes)
+    made = precompute(str(meshes), tmp_path / "c", _config())
+    assert made.ok
+    path = sorted((tmp_path / "c").glob("*.npz"))[0]
+    with open(path, "r+b") as f:
+        f.truncate(path.stat().st_size // 2)
+    report = precompute(str(meshes), tmp_path / "c", _config())
+    assert report.ok and report.repaired == [path.name]
+    cache.read_sample(path)  # whole again

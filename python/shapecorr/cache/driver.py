@@ -13,7 +13,7 @@ import os
 import time
 from pathlib import Path
 
-from shapecorr.cache.format import PrecomputeConfig
+from shapecorr.cache.format import CacheFileError, PrecomputeConfig, config_from_meta, read_meta
 from shapecorr.cache.precompute import (
     Report,
     fit_gv_range,
@@ -23,7 +23,6 @@ from shapecorr.cache.precompute import (
     remove_stale_temporaries,
     write_reference,
 )
-from shapecorr.cache.reader import CacheDir
 from shapecorr.data import datasets
 from shapecorr.runtime.parallel import map_in_processes
 
@@ -56,11 +55,17 @@ def _precompute_one(args: tuple) -> Report:
 
 def _refuse_other_settings(out: Path, config: PrecomputeConfig) -> None:
     """A ValueError when ``out`` already holds samples precomputed with other settings (a
-    cache of the old defaults, another preset): one cache, one setting."""
-    held = CacheDir(out)
-    if not held.has_samples() or held.config() == config:
+    cache of the old defaults, another preset): one cache, one setting. Files that cannot
+    be read are passed over: precompute rewrites them."""
+    old = None
+    for path in sorted(out.glob("*.npz")) if out.is_dir() else []:
+        try:
+            old = config_from_meta(read_meta(path)["config"])
+            break
+        except CacheFileError:
+            continue
+    if old is None or old == config:
         return
-    old = held.config()
     changed = [
         f"{f.name} {getattr(old, f.name)!r} there, {getattr(config, f.name)!r} asked"
         for f in dataclasses.fields(config)
