@@ -257,8 +257,7 @@ def precompute_shape(
     labels = np.asarray(labels, dtype=np.int64)
     if labels.shape != (mesh.n_vertices,):
         raise ValueError(f"labels must have shape ({mesh.n_vertices},), got {labels.shape}")
-    descriptors, names, spectrum = shape_descriptors(mesh, config, gv_range, threads, spectrum)
-    op = mesh.patch_operator(
+    op = mesh.patch_operator(  # first: an operator over max_bytes is refused in seconds
         config.radius,
         n_rho=config.n_rho,
         n_theta=config.n_theta,
@@ -266,6 +265,7 @@ def precompute_shape(
         threads=threads,
         max_bytes=max_bytes,
     )
+    descriptors, names, spectrum = shape_descriptors(mesh, config, gv_range, threads, spectrum)
     m = op.matrix
     return {
         "descriptors": descriptors,
