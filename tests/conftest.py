@@ -58,6 +58,22 @@ def precomputed_cache(tmp_path_factory, dataset, **settings) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def six_shapes():
+    """Six built-in synthetic figures of 1000 vertices, two held out: the shapes the
+    baselines' and the experiments' end-to-end tests share."""
+    from shapecorr.data import datasets
+
+    return datasets.synthetic(n_shapes=6, n_test=2, n_vertices=1000, seed=5)
+
+
+@pytest.fixture(scope="session")
+def six_shapes_cache(tmp_path_factory, six_shapes):
+    """:func:`six_shapes` precomputed once (:func:`precomputed_cache`); tests that damage a
+    cache copy it first."""
+    return precomputed_cache(tmp_path_factory, six_shapes)
+
+
 def sphere(subdivisions: int = 4, radius: float = 1.0):
     s = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
     return np.asarray(s.vertices, dtype=np.float64), np.asarray(s.faces, dtype=np.int64)

@@ -24,14 +24,14 @@ N_VERTICES = 1000
 FMAP = fmaps.FmapConfig(k=20, zoomout_to=50, n_eigen=50)
 
 
-@pytest.fixture(scope="module")
-def dataset():
-    return datasets.synthetic(n_shapes=6, n_test=2, n_vertices=N_VERTICES, seed=5)
+@pytest.fixture()
+def dataset(six_shapes):
+    return six_shapes
 
 
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory, dataset):
-    return precomputed_cache(tmp_path_factory, dataset)
+@pytest.fixture()
+def cache_dir(six_shapes_cache):
+    return six_shapes_cache
 
 
 def test_functional_maps_baseline_scores_well(cache_dir, dataset, tmp_path):

@@ -1,4 +1,4 @@
-"""Baselines, experiments and the report end to end on a small synthetic cache (CPU)."""
+"""The experiments and the report end to end on a small synthetic cache (CPU)."""
 
 from __future__ import annotations
 
@@ -8,26 +8,13 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import precomputed_cache
-
 pytest.importorskip("torch")
 pytest.importorskip("sklearn")
 
-from shapecorr import cache  # noqa
-from shapecorr.baselines import forest  # noqa
-from shapecorr.baselines import runner as baselines  # noqa
-from shapecorr.data import datasets  # noqa
-from shapecorr.evaluation import (  # noqa
-    metrics,  # noqa
-    refine,
-    scoring,
-)
-from shapecorr.features import fmaps  # noqa
-from shapecorr.lab import (
-    experiments,  # noqa
-    report,  # noqa
-)
-from shapecorr.runtime import atomic
+from shapecorr.baselines import runner as baselines  # noqa: E402
+from shapecorr.features import fmaps  # noqa: E402
+from shapecorr.lab import experiments, report  # noqa: E402
+from shapecorr.runtime import atomic  # noqa: E402
 
 N_VERTICES = 1000
 #: The meta fields every cache file's reader verifies, for the stand-in files a test writes.
@@ -35,14 +22,14 @@ FAKE = {"name": "a", "key": "0", "n_classes": 10, "format": 4}
 FMAP = fmaps.FmapConfig(k=20, zoomout_to=50, n_eigen=50)
 
 
-@pytest.fixture(scope="module")
-def dataset():
-    return datasets.synthetic(n_shapes=6, n_test=2, n_vertices=N_VERTICES, seed=5)
+@pytest.fixture()
+def dataset(six_shapes):
+    return six_shapes
 
 
-@pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory, dataset):
-    return precomputed_cache(tmp_path_factory, dataset)
+@pytest.fixture()
+def cache_dir(six_shapes_cache):
+    return six_shapes_cache
 
 
 def test_experiment_rows_and_report(cache_dir, dataset, tmp_path, monkeypatch):
