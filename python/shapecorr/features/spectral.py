@@ -74,6 +74,10 @@ class Spectrum:
         )
 
 
+#: Eigenpairs per shift-invert solve when more are asked for (:func:`laplace_beltrami`).
+SLICE_PAIRS = 75
+
+
 def laplace_beltrami(
     mesh,
     k: int = 300,
@@ -81,6 +85,7 @@ def laplace_beltrami(
     mass: str = "voronoi",
     shifts=(-1e-8, -1e-5, -1e-3),
     blas_threads: int | None = 1,
+    slice_pairs: int | None = SLICE_PAIRS,
 ):
     """Smallest ``k`` eigenpairs of a :class:`shapecorr_rs.Mesh` (:class:`Spectrum`).
 
@@ -89,52 +94,117 @@ def laplace_beltrami(
     BLAS runs on ``blas_threads`` threads (None: the library's default) while ARPACK works:
     its small dense products gain little from threads, and spinning BLAS threads on busy
     cores make it several times slower (docs/spectral.md, "BLAS threads"; docs/precompute.md).
+
+    ``slice_pairs``: when ``k`` is more than 1.5 times this, the spectrum is solved in slices
+    of about this many eigenpairs, each a shift-invert solve around its own shift
+    (:func:`_sliced`), which is about twice as fast for k = 300 on FAUST: ARPACK's
+    orthogonalisation grows with the square of the pairs it holds at once. Slices that do
+    not join up (checked) fall back to one solve; None always solves at once.
     """
     if blas_threads is None:
-        return _laplace_beltrami(mesh, k, mass, shifts)
+        return _laplace_beltrami(mesh, k, mass, shifts, slice_pairs)
     with threadpool_limits(blas_threads, user_api="blas"):
-        return _laplace_beltrami(mesh, k, mass, shifts)
+        return _laplace_beltrami(mesh, k, mass, shifts, slice_pairs)
 
 
-def _laplace_beltrami(mesh, k: int, mass: str, shifts) -> Spectrum:
+def _ncv(n: int, k: int) -> int:
+    # Fewer Lanczos vectors than ARPACK's 2k + 1 for large k: on FAUST (k = 300) faster for the
+    # same eigenvalues (benches/timing/spectral.py; docs/spectral.md, "Is scipy's shift-invert
+    # path slow?").
+    return min(n - 1, k + max(k // 4, min(k + 1, 80)))
+
+
+def _slice_ncv(n: int, k: int) -> int:
+    # A slice's solve: 1.5 k Lanczos vectors (benches/timing/precompute_stages.py).
+    return min(n - 1, max(k + 20, (3 * k) // 2))
+
+
+def _eigsh(stiffness, massm, k: int, sigma: float, v0, ncv: int):
+    """(evals ascending, evecs) of the ``k`` eigenpairs nearest ``sigma``."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sp.SparseEfficiencyWarning)
+        evals, evecs = sla.eigsh(stiffness, k=k, M=massm, sigma=sigma, which="LM", v0=v0, ncv=ncv)
+    order = np.argsort(evals)
+    return evals[order], evecs[:, order]
+
+
+def _sliced(stiffness, massm, k: int, sigma: float, v0, size: int):
+    """The ``k`` smallest eigenpairs in slices of about ``size``, or None when two slices
+    do not join up (the caller then solves at once).
+
+    The first slice is the ``size`` pairs nearest ``sigma`` (below the spectrum: the
+    smallest). Each next one is the pairs nearest a shift placed so that it overlaps the
+    pairs known so far by about a fifth of a slice, the eigenvalues taken to grow linearly
+    with their index (Weyl's law on a surface). A shift-invert solve holds every eigenvalue
+    within its farthest one's distance of the shift, so in the overlap both slices hold
+    the same eigenvalues: they are cut at the widest gap there (never inside a cluster of
+    near-equal eigenvalues, whose eigenvectors each solve may rotate differently), after
+    checking that both count the same eigenvalues below the cut."""
+    n = stiffness.shape[0]
+    vals, vecs = _eigsh(stiffness, massm, size, sigma, v0, _slice_ncv(n, size))
+    for _ in range(4 * (k // size + 1)):
+        if len(vals) >= k:
+            return vals[:k], vecs[:, :k]
+        have, overlap = len(vals), max(8, size // 5)
+        new = min(size, k - have)
+        count = overlap + new + overlap // 2  # a margin above k for the last slice
+        top = vals[-1] * (have + new + overlap // 2) / max(have - 1, 1)
+        shift = 0.5 * (vals[have - overlap] + top)
+        w, v = _eigsh(stiffness, massm, count, shift, v0, _slice_ncv(n, count))
+        reach = float(np.abs(w - shift).max()) * (1 - 1e-9)
+        floor, ceiling = shift - reach, shift + reach  # w holds every eigenvalue between
+        shared = vals[vals > floor]
+        if len(shared) < 2:
+            return None
+        gaps = np.diff(shared)
+        i = int(np.argmax(gaps))
+        if gaps[i] <= 1e-6 * vals[-1]:
+            return None
+        cut = 0.5 * (shared[i] + shared[i + 1])
+        if np.sum((w > floor) & (w < cut)) != np.sum((vals > floor) & (vals < cut)):
+            return None
+        fresh = (w > cut) & (w < ceiling)
+        if not fresh.any() or w[fresh][-1] <= vals[-1]:
+            return None
+        old = vals < cut
+        vals = np.concatenate([vals[old], w[fresh]])
+        vecs = np.concatenate([vecs[:, old], v[:, fresh]], axis=1)
+    return None
+
+
+def _laplace_beltrami(mesh, k: int, mass: str, shifts, slice_pairs: int | None) -> Spectrum:
     stiffness, m = mesh.laplacian(mass)
     n = stiffness.shape[0]
     if not 1 <= k < n - 1:
         raise ValueError(f"k must be in [1, V - 2] = [1, {n - 2}], got {k}")
     if not np.all(m > 0):
         raise SpectrumError(f"{int(np.sum(m <= 0))} vertices have zero lumped area")
-    massm = sp.diags_array(m)
+    if slice_pairs is not None and slice_pairs < 1:
+        raise ValueError(f"slice_pairs must be at least 1 or None, got {slice_pairs}")
+    stiffness, massm = stiffness.tocsc(), sp.diags_array(m).tocsc()
     scale = float(stiffness.diagonal().mean() / m.mean())
-    last = None
-    v0 = np.random.default_rng(0).uniform(0.5, 1.5, size=n)
-    # Fewer Lanczos vectors than ARPACK's 2k + 1 for large k: on FAUST (k = 300) faster for the
-    # same eigenvalues (benches/timing/spectral.py; docs/spectral.md, "Is scipy's shift-invert
-    # path slow?").
-    ncv = min(n - 1, k + max(k // 4, min(k + 1, 80)))
-    for shift in shifts:
+    v0 = np.random.default_rng(0).uniform(0.5, 1.5, size=n)  # fixed: the same mesh gives
+    # the same spectrum every run
+    solved = None
+    if slice_pairs is not None and k > 1.5 * slice_pairs and k + slice_pairs < n - 1:
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", sp.SparseEfficiencyWarning)
-                evals, evecs = sla.eigsh(
-                    stiffness.tocsc(),
-                    k=k,
-                    M=massm.tocsc(),
-                    sigma=shift * scale,
-                    which="LM",
-                    v0=v0,  # fixed, so the same mesh gives the same spectrum every run
-                    ncv=ncv,
-                )
+            solved = _sliced(stiffness, massm, k, shifts[0] * scale, v0, slice_pairs)
+        except (sla.ArpackNoConvergence, RuntimeError):
+            solved = None  # solved at once below, with every shift
+    last = None
+    for shift in shifts if solved is None else ():
+        try:
+            solved = _eigsh(stiffness, massm, k, shift * scale, v0, _ncv(n, k))
             break
         except (sla.ArpackNoConvergence, RuntimeError) as e:  # factorisation or ARPACK failure
             last = e
-    else:
+    if solved is None:
         raise SpectrumError(
             f"eigsh failed for a {n}-vertex mesh with every shift {shifts} (scipy "
             f"{scipy.__version__}): {last}"
         )
-    order = np.argsort(evals)
-    evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
-    return Spectrum(evals=evals, evecs=evecs, mass=np.asarray(m))
+    evals, evecs = solved
+    return Spectrum(evals=np.clip(evals, 0.0, None), evecs=evecs, mass=np.asarray(m))
 
 
 def hks(spectrum: Spectrum, n_times: int = 101) -> np.ndarray:
