@@ -156,12 +156,36 @@ pub fn patch_operator(mesh: &Mesh, graph: &Graph, params: &PatchParams) -> Resul
     }
     let mut disks = all_disks(graph, mesh.n_vertices(), reach, true);
     if reach > params.radius {
-        // Empty and truncated mean the same as for soft disks: judged within the radius.
-        let within = all_disks(graph, mesh.n_vertices(), params.radius, false);
-        disks.truncated = within.truncated;
-        disks.empty = within.empty;
+        // Empty and truncated mean the same as for soft disks: judged within the radius,
+        // from the members of the wider disk that lie within it (a second march to the
+        // radius took a sixth of the toolbox operator's time on FAUST).
+        (disks.truncated, disks.empty) = within_radius(graph, &disks, params.radius);
     }
     from_disks(mesh, &disks, params)
+}
+
+/// (truncated, empty) centres of `disks` judged within `radius`: a disk member at most
+/// `radius` away lies on a boundary, or no member but the centre is that close.
+fn within_radius(graph: &Graph, disks: &Disks, radius: f64) -> (Vec<u32>, Vec<u32>) {
+    let (mut truncated, mut empty) = (Vec::new(), Vec::new());
+    for i in 0..disks.offsets.len() - 1 {
+        let range = disks.offsets[i]..disks.offsets[i + 1];
+        let mut inside = 0usize;
+        let mut cut = false;
+        for (&v, &d) in disks.vertices[range.clone()].iter().zip(&disks.dist[range]) {
+            if d <= radius {
+                inside += 1;
+                cut |= graph.on_boundary[v as usize];
+            }
+        }
+        if cut {
+            truncated.push(i as u32);
+        }
+        if inside <= 1 {
+            empty.push(i as u32);
+        }
+    }
+    (truncated, empty)
 }
 
 fn check(p: &PatchParams) -> Result<(), PatchError> {
@@ -517,6 +541,7 @@ fn toolbox_rows(
     let spacing = p.radius / nr as f64;
     let first = 0.5 * spacing;
     let m = members.len();
+    let rays: Vec<(f64, f64)> = (0..nt).map(|t| (TAU * t as f64 / nt as f64).sin_cos()).collect();
     // Memberships per vertex: nr ring shares then nt ray shares, vertex-major.
     weights.clear();
     weights.resize((nr + nt) * m, 0.0);
@@ -539,9 +564,15 @@ fn toolbox_rows(
                 *lw = 0.0;
             }
         }
+        let (sin_j, cos_j) = theta[j].sin_cos();
         for (t, lw) in ray.iter_mut().enumerate() {
-            let dt = crate::polar::angle_difference(theta[j], TAU * t as f64 / nt as f64);
-            let (along, across) = (r * dt.cos(), r * dt.sin().abs());
+            // cos and |sin| of the angle from ray t to the vertex, by the difference formula
+            // (one sin_cos a vertex instead of one a ray)
+            let (sin_t, cos_t) = rays[t];
+            let (along, across) = (
+                r * (cos_j * cos_t + sin_j * sin_t),
+                r * (sin_j * cos_t - cos_j * sin_t).abs(),
+            );
             let d = if along <= 0.0 {
                 r
             } else if along <= p.radius {
@@ -568,24 +599,30 @@ fn toolbox_rows(
         .iter()
         .map(|&v| (areas[v as usize] * frame) as f32)
         .collect();
-    let mut row: Vec<f32> = vec![0.0; m];
+    // A vertex takes part in a ring or two: each ring's bins visit only the vertices with a
+    // share of it (in disk order, so the sums and entries are those of a pass over all).
+    let mut ring_members: Vec<usize> = Vec::with_capacity(m);
+    let mut row: Vec<f32> = Vec::with_capacity(m);
     for b in 0..nr {
+        ring_members.clear();
+        ring_members.extend((0..m).filter(|&j| weights[(nr + nt) * j + b] > 0.0));
         for t in 0..nt {
             let mut max: f32 = 0.0;
-            for j in 0..m {
+            row.clear();
+            for &j in &ring_members {
                 let w = &weights[(nr + nt) * j..(nr + nt) * (j + 1)];
-                row[j] = area[j] * w[b] as f32 * w[nr + t] as f32;
-                max = max.max(row[j]);
+                let x = area[j] * w[b] as f32 * w[nr + t] as f32;
+                row.push(x);
+                max = max.max(x);
             }
             let cut = TOOLBOX_PRUNE as f32 * max;
             let kept = |w: f32| w > 0.0 && w > cut;
             let total: f64 = row.iter().copied().filter(|&w| kept(w)).map(f64::from).sum();
             let before = rows.entries.len();
             if total > 0.0 {
-                for j in 0..m {
-                    if kept(row[j]) {
-                        rows.entries
-                            .push((members[j], (f64::from(row[j]) / total) as f32));
+                for (&j, &x) in ring_members.iter().zip(&row) {
+                    if kept(x) {
+                        rows.entries.push((members[j], (f64::from(x) / total) as f32));
                     }
                 }
             }
