@@ -14,6 +14,7 @@ import pytest
 import shapecorr_rs as sc
 from conftest import bumpy_ellipsoid
 from shapecorr import cache
+from shapecorr.cache import format as cache_format
 
 CONFIG = cache.PrecomputeConfig.preset("thesis", n_eigen=30, radius=0.05)
 
@@ -120,7 +121,7 @@ def test_an_interrupted_write_leaves_no_file(tmp_path, arrays, monkeypatch):
         f.write(b"partial")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(np, "savez_compressed", boom)
+    monkeypatch.setattr(cache_format, "savez_deflated", boom)
     with pytest.raises(KeyboardInterrupt):
         cache.write_atomic(path, arrays, {})
     assert list(tmp_path.iterdir()) == []

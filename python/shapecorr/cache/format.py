@@ -5,7 +5,9 @@ its labels, keyed by a hash of the mesh arrays and of every parameter that shape
 changed mesh or setting never reuses a stale file. Files are written to a temporary name in
 the same folder and renamed into place, so an interrupted run leaves no partial file.
 
-File format (``numpy.savez_compressed``, no pickles):
+File format (an .npz archive of deflated members, as ``numpy.savez_compressed`` writes it
+and ``numpy.load`` reads it; no pickles; written by :mod:`shapecorr.cache.npz` since
+2026-12-22, by ``savez_compressed`` before):
 ``descriptors`` (V, D) float32; ``descriptor_names`` (D,) str — block name per column;
 ``patch_row_nnz`` (V·Nρ·Nθ,) uint16 entries per row (the CSR row pointer is its cumulative
 sum), ``patch_indices`` uint16 (int32 above 65536 vertices), ``patch_data`` float32,
@@ -35,6 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 
 import shapecorr_rs as sc
+from shapecorr.cache.npz import savez_deflated
 from shapecorr.features import DESCRIPTOR_BLOCKS, spectral
 from shapecorr.runtime.atomic import atomic_write
 
@@ -408,11 +411,13 @@ def read_members(
 
 def write_atomic(path: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     """Write ``arrays`` (as :func:`precompute_shape` returns them) and ``meta`` to ``path``
-    (compressed .npz, see :func:`_stored`), atomically. Compression takes a FAUST sample
-    from 41.9 to about 23 MB for about 1.2 s."""
+    (compressed .npz, see :func:`_stored`), atomically. The members are deflated by ISA-L
+    (:func:`shapecorr.cache.npz.savez_deflated`): a FAUST sample (toolbox operator at 2 %)
+    goes from 41.9 to 21.3 MB in about 0.15 s of CPU, where ``numpy.savez_compressed``
+    took 1.0 s for 20.9 MB; the files read as before."""
     meta_array = np.array(json.dumps(meta, sort_keys=True))
     stored = _stored(arrays)
-    atomic_write(path, lambda f: np.savez_compressed(f, meta=meta_array, **stored))
+    atomic_write(path, lambda f: savez_deflated(f, meta=meta_array, **stored))
 
 
 @dataclass(frozen=True)
