@@ -115,7 +115,8 @@ def _ncv(n: int, k: int) -> int:
 
 
 def _slice_ncv(n: int, k: int) -> int:
-    # A slice's solve: 1.5 k Lanczos vectors (benches/timing/precompute_stages.py).
+    # A slice's solve: 1.5 k Lanczos vectors (1.25 k and 2 k timed alike on FAUST;
+    # docs/journal/2026-12-22-precompute-speed.md).
     return min(n - 1, max(k + 20, (3 * k) // 2))
 
 
