@@ -137,7 +137,8 @@ def naive_forward(model, x, m_coo):
 
     if model.hidden is None:
         return cat_linear(model.classifier, parts)
-    return model.classifier(torch.relu(cat_linear(model.hidden, parts)))
+    h = cat_linear(model.hidden, parts)
+    return model.classifier(h if c.classifier_rank is not None else torch.relu(h))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -595,3 +595,87 @@ def test_head_dropout_acts_on_the_classifier_input_in_training_only():
     with pytest.raises(ValueError, match="head_dropout"):
         NetworkConfig(head_dropout=1.0)
     assert NetworkConfig().head_dropout == 0.0  # the thesis's model has none
+
+
+def test_factorised_classifier_is_a_rank_limited_linear_map():
+    """``classifier_rank`` makes the classifier two linear layers with nothing between: the
+    logits are an affine map of the concatenation whose matrix has rank ≤ the rank, and the
+    full model's other layers are unchanged."""
+    op = TorchPatchOperator.from_scipy(random_patch_matrix(30, 5, 16), 5, 16)
+    x = torch.randn(30, 6, generator=torch.Generator().manual_seed(1))
+    net = NetworkConfig(gc_widths=(4, 8), dropout=0.0, input_norm="none", classifier_rank=3)
+    torch.manual_seed(0)
+    model = build_model(net, 6, 20).eval()
+    assert model.hidden.in_dims == (6, 4, 8) and model.classifier.in_features == 3
+    parts = [x, *(h for h in _gc_outputs(model, x, op))]
+    concat = torch.cat(parts, 1)
+    a = torch.cat(list(model.hidden.weights), 1)  # (3, 18)
+    weight = model.classifier.weight @ a  # (20, 18)
+    bias = model.classifier.weight @ model.hidden.bias + model.classifier.bias
+    torch.testing.assert_close(model(x, op), concat @ weight.T + bias, rtol=1e-5, atol=1e-5)
+    assert torch.linalg.matrix_rank(weight) <= 3
+    full = build_model(dataclasses.replace(net, classifier_rank=None), 6, 20)
+    assert [n for n, _ in full.gc.named_parameters()] == [n for n, _ in model.gc.named_parameters()]
+    with pytest.raises(ValueError, match="exclude each other"):
+        NetworkConfig(classifier_hidden=8, classifier_rank=3)
+    with pytest.raises(ValueError, match="classifier_rank"):
+        NetworkConfig(classifier_rank=0)
+    assert NetworkConfig().classifier_rank is None  # the thesis's classifier is full
+
+
+def _gc_outputs(model, x, op):
+    h = x
+    for layer in model.gc:
+        h = layer(h, op)
+        yield h
+
+
+@pytest.mark.parametrize("hidden", [None, "rank"])
+def test_loss_of_the_network_equals_cross_entropy_of_its_logits(hidden, monkeypatch):
+    """``model(x, op, labels)`` gives the mean cross-entropy of ``model(x, op)`` over the known
+    labels and the count of exact arg-maxes, with the same gradients, whether it forms the
+    logits (factorised classifier) or works block by block (one linear layer; blocks of 7
+    rows here, so a partial last block is exercised)."""
+    import shapecorr.nn.network as network
+
+    monkeypatch.setattr(network, "LOSS_BLOCK", 7)
+    op = TorchPatchOperator.from_scipy(random_patch_matrix(30, 5, 16), 5, 16, dtype=torch.float64)
+    x = torch.randn(30, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    labels = torch.randint(0, 12, (30,), generator=torch.Generator().manual_seed(2))
+    labels[[3, 17]] = -1
+    net = NetworkConfig(
+        gc_widths=(4, 8), dropout=0.0, input_norm="none", classifier_rank=5 if hidden else None
+    )
+    torch.manual_seed(0)
+    model = build_model(net, 6, 12).double().train()
+    loss, correct = model(x, op, labels)
+    grads = torch.autograd.grad(loss, list(model.parameters()))
+    logits = model(x, op)
+    known = labels >= 0
+    expect = torch.nn.functional.cross_entropy(logits[known], labels[known])
+    expect_grads = torch.autograd.grad(expect, list(model.parameters()))
+    torch.testing.assert_close(loss, expect)
+    assert int(correct) == int((logits[known].argmax(1) == labels[known]).sum())
+    for g, e in zip(grads, expect_grads, strict=True):
+        torch.testing.assert_close(g, e)
+    # A scaled loss scales every gradient (the backward applies the incoming gradient).
+    loss, _ = model(x, op, labels)
+    doubled = torch.autograd.grad(2 * loss, list(model.parameters()))
+    for g, e in zip(doubled, expect_grads, strict=True):
+        torch.testing.assert_close(g, 2 * e)
+
+
+def test_auto_algorithm_forms_patches_of_narrow_inputs_only():
+    """``gc_algorithm = "auto"`` (the default) runs the patch algorithm on inputs up to
+    PATCH_MAX_CHANNELS wide and the spectral one on wider inputs; the thesis model's first
+    layer, on the 795-d descriptors, stays spectral."""
+    from shapecorr.nn.layers import PATCH_MAX_CHANNELS, layer_algorithm
+
+    assert NetworkConfig().gc_algorithm == "auto"
+    model = build_model(NetworkConfig(), 795, 10)
+    assert [layer.conv.algorithm for layer in model.gc] == ["spectral", "patch_fft", "patch_fft"]
+    assert layer_algorithm("auto", PATCH_MAX_CHANNELS) == "patch_fft"
+    assert layer_algorithm("auto", PATCH_MAX_CHANNELS + 1) == "spectral"
+    assert layer_algorithm("spectral", 3) == "spectral"
+    with pytest.raises(ValueError, match="algorithm"):
+        layer_algorithm("fast", 3)

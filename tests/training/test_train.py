@@ -90,14 +90,21 @@ def test_step_loss_runs_the_forward_under_the_precision_asked_for(cache_dir):
     shape = train.load_shapes(cache_dir, NET.descriptors, torch.device("cpu"))[0][0]
     seen = []
 
-    def model(x, op):
+    def model(x, op, labels):  # the network's loss call (CorrespondenceNet.forward)
         seen.append(torch.is_autocast_enabled("cpu"))
-        return torch.zeros(x.shape[0], N_VERTICES, requires_grad=True)
+        known = labels >= 0
+        logits = torch.zeros(x.shape[0], N_VERTICES, requires_grad=True)[known]
+        return torch.nn.functional.cross_entropy(logits, labels[known]), torch.tensor(0)
 
     for precision in ("fp32", "bf16"):
         loss, _, _ = train.step_loss(model, shape, precision)
         assert loss.dtype == torch.float32
     assert seen == [False, True]
+    # The real network's loss stays float32 under bf16 autocast (its logits are cast first).
+    net = network.build_model(NET, shape.x.shape[1], N_VERTICES)
+    for precision in ("fp32", "bf16"):
+        loss, correct, n = train.step_loss(net, shape, precision)
+        assert loss.dtype == torch.float32 and 0 <= correct <= n
 
 
 def test_every_epoch_reaches_tensorboard_without_the_text_columns(cache_dir, tmp_path, monkeypatch):
@@ -490,3 +497,20 @@ def test_standardized_run_fixes_its_statistics_once_and_old_checkpoints_still_lo
     )
     assert len(resumed) == 2
     assert [r["lr"] for r in resumed] == [TRAIN.lr] * 2  # the old row's rate, filled in
+
+
+def test_resume_takes_another_gc_algorithm_and_checkpoints_without_new_fields(cache_dir, tmp_path):
+    """How GC layers are evaluated is a run-time choice (all algorithms compute the same
+    function): a run trained with one resumes with another. A checkpoint written before
+    ``classifier_rank`` existed resumes as a full classifier."""
+    run = tmp_path / "run"
+    spectral = dataclasses.replace(NET, gc_algorithm="spectral")
+    train.train(cache_dir, run, spectral, dataclasses.replace(TRAIN, epochs=1), progress=False)
+    ckpt = torch.load(run / "last.pt", weights_only=False)
+    del ckpt["network"]["classifier_rank"]  # as written before the field
+    torch.save(ckpt, run / "last.pt")
+    auto = dataclasses.replace(NET, gc_algorithm="auto")
+    rows = train.train(
+        cache_dir, run, auto, dataclasses.replace(TRAIN, epochs=2), progress=False, resume=True
+    )
+    assert [r["epoch"] for r in rows] == [1, 2]

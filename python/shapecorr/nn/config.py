@@ -16,8 +16,9 @@ except ModuleNotFoundError:  # Python 3.10
 
 from shapecorr.features import DESCRIPTOR_BLOCKS
 
-#: How GC layers are evaluated (:class:`shapecorr.nn.layers.GeodesicConv`).
-ALGORITHMS = ("spectral", "patch_fft")
+#: How GC layers are evaluated (:class:`shapecorr.nn.layers.GeodesicConv`); ``"auto"`` picks
+#: per layer (:func:`shapecorr.nn.layers.layer_algorithm`).
+ALGORITHMS = ("auto", "spectral", "patch_fft")
 
 ARCHITECTURES = ("gc_concat", "gcnn3")
 INPUT_NORMS = ("none", "standardize")
@@ -119,6 +120,12 @@ class NetworkConfig:
         concatenation, or None.
     classifier_hidden: width of a hidden linear layer (+ ReLU) before the last one (GCNN3's
         LIN256), or None.
+    classifier_rank: the rank of a factorised classifier, or None for a full one: the
+        classifier's weight (n_classes × input) becomes a product of two linear layers
+        through ``classifier_rank`` channels (no nonlinearity between), so a step's
+        classifier costs V·rank·(input + n_classes) instead of V·input·n_classes
+        multiply-adds (ours, against the classifier's share of a FAUST step; not with
+        ``classifier_hidden``).
     batch_norm: batch normalisation over the vertices after each angular max-pooling (the
         thesis's combined GC layer); GCNN3 has none.
     gc_relu: ReLU after each GC layer (Masci et al. apply one; the thesis's Fig. 3.3 shows none,
@@ -143,12 +150,13 @@ class NetworkConfig:
     input_linear: int | None = None
     adjusted_linear: int | None = None
     classifier_hidden: int | None = None
+    classifier_rank: int | None = None
     batch_norm: bool = True
     gc_relu: bool = True
     n_rho: int = 5
     n_theta: int = 16
     input_norm: str = "standardize"
-    gc_algorithm: str = "spectral"
+    gc_algorithm: str = "auto"
 
     _KINDS = {
         "architecture": "str",
@@ -160,6 +168,7 @@ class NetworkConfig:
         "input_linear": "opt_int",
         "adjusted_linear": "opt_int",
         "classifier_hidden": "opt_int",
+        "classifier_rank": "opt_int",
         "batch_norm": "bool",
         "gc_relu": "bool",
         "n_rho": "int",
@@ -190,7 +199,9 @@ class NetworkConfig:
         for name in ("dropout", "head_dropout"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 fail(f"{name} must be in [0, 1), got {getattr(self, name)}")
-        for name in ("input_linear", "adjusted_linear", "classifier_hidden"):
+        if self.classifier_hidden is not None and self.classifier_rank is not None:
+            fail("classifier_hidden and classifier_rank exclude each other: set one")
+        for name in ("input_linear", "adjusted_linear", "classifier_hidden", "classifier_rank"):
             value = getattr(self, name)
             if value is not None and value < 1:
                 fail(f"{name} must be a positive width or left out, got {value}")

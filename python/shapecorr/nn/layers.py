@@ -12,14 +12,18 @@ max-pooling keeps the best rotation. Two exact evaluations are provided:
   are a circular cross-correlation, which the Fourier basis turns into one complex product per
   frequency. It never forms the patches of f, so a 795-d input costs V·Nρ·Nθ·out floats
   (70 MB on FAUST at out = 32) instead of V·Nρ·Nθ·in (1.75 GB).
-- ``"patch_fft"`` forms the patches with the sparse patch operator, takes their FFT along θ and
-  does one complex (V, Nρ·in) @ (Nρ·in, out) product per frequency.
+- ``"patch_fft"`` forms the patches with the sparse patch operator laid out ray-major
+  (:meth:`TorchPatchOperator.patches_by_ray`), transforms them along θ by one dense product
+  with the real DFT matrix, and does two real (V, Nρ·in) @ (Nρ·in, out) products per
+  frequency and component (:class:`_FrequencyProducts`), every product writing into its
+  slice: no patch copy, no complex arithmetic.
 
-``"spectral"``, the default, is the faster at every FAUST layer size, forward + backward, and by
-far for the 795-d input layer (``benches/timing/train_step.py --layers`` times both beside a
-direct rolled-filter reference; docs/training.md, "Measured"). ``"patch_fft"`` needs no
-operator beyond the patch operator (the spectral one holds 71 MB on FAUST at a 1 % radius,
-359 MB at 3 %), so it is kept for memory-bound cases and as a cross-check.
+``"auto"``, the default, runs ``"patch_fft"`` on inputs up to 256 channels and ``"spectral"``
+on wider ones (:func:`layer_algorithm`): on FAUST the patch algorithm is the faster for the
+32- and 64-channel inputs of the second and third GC layers, whose spectral products are
+sparse products at the output's width, and the spectral one for the 795-d input, whose
+patches alone would be 1.75 GB (``benches/timing/train_parts.py`` times a step either way,
+``benches/timing/train_step.py --layers`` each layer; docs/training.md).
 
 The sparse products go through :func:`sparse_matmul`, whose backward uses a transpose
 precomputed once per shape rather than torch's generic sparse autograd, and which runs
@@ -427,6 +431,7 @@ class TorchPatchOperator:
         self.n_theta = int(n_theta)
         self.n_vertices = int(n_vertices)
         self._spectral: SpectralPatchOperator | None = None
+        self._by_ray: tuple[torch.Tensor, torch.Tensor] | None = None
 
     @classmethod
     def from_scipy(
@@ -475,7 +480,7 @@ class TorchPatchOperator:
 
     @property
     def nbytes(self) -> int:
-        """Memory held by M and, once built, Mᵀ (not the spectral form)."""
+        """Memory held by M and, once built, Mᵀ (not the forms of :attr:`built_nbytes`)."""
         mats = [self.matrix] + ([] if self._matrix_t is None else [self._matrix_t])
         parts = [t for m in mats for t in (m.crow_indices(), m.col_indices(), m.values())]
         return sum(t.numel() * t.element_size() for t in parts)
@@ -498,6 +503,29 @@ class TorchPatchOperator:
         y = sparse_matmul(self.matrix, self.matrix_t, x)
         return y.view(self.n_vertices, self.n_rho, self.n_theta, x.shape[1])
 
+    def patches_by_ray(self, x: torch.Tensor) -> torch.Tensor:
+        """Patches of x (V, C) laid out ray-major: (Nθ, V, Nρ, C), equal to
+        ``patches(x).permute(2, 0, 1, 3)`` but made by one sparse product with the rows of
+        M reordered (built on first use and kept, with its transpose: M's size again), so
+        that a transform along θ is one dense product. Differentiable in x."""
+        self._check_input(x)
+        if self._by_ray is None:
+            V, R, T = self.n_vertices, self.n_rho, self.n_theta
+            m = _torch_to_csr(self.matrix)
+            # row θ·V·Nρ + v·Nρ + ρ of the reordered matrix is row v·Nρ·Nθ + ρ·Nθ + θ of M
+            order = np.arange(V * R * T).reshape(V, R, T).transpose(2, 0, 1).reshape(-1)
+            by_ray = sp.csr_array(m[order])
+            by_ray = sp.csr_array(
+                (by_ray.data, by_ray.indices.astype(np.int32), by_ray.indptr.astype(np.int32)),
+                shape=by_ray.shape,
+            )
+            self._by_ray = (
+                csr_to_torch(by_ray, self.device),
+                csr_to_torch(_transpose_csr(by_ray), self.device),
+            )
+        y = sparse_matmul(*self._by_ray, x)
+        return y.view(self.n_theta, self.n_vertices, self.n_rho, x.shape[1])
+
     def spectral(self) -> SpectralPatchOperator:
         """The spectral form (:class:`SpectralPatchOperator`), built once and kept."""
         if self._spectral is None:
@@ -506,9 +534,23 @@ class TorchPatchOperator:
             )
         return self._spectral
 
+    @property
+    def built_nbytes(self) -> int:
+        """Memory held by the forms built on first use and dropped by
+        :meth:`release_spectral`: the spectral form and the ray-major copies."""
+        held = 0 if self._spectral is None else self._spectral.nbytes
+        for m in self._by_ray or ():
+            held += sum(
+                t.numel() * t.element_size()
+                for t in (m.crow_indices(), m.col_indices(), m.values())
+            )
+        return held
+
     def release_spectral(self) -> None:
-        """Drop the spectral form to free its memory; it is rebuilt when next needed."""
+        """Drop the spectral form and the ray-major copies (:meth:`patches_by_ray`) to free
+        their memory; they are rebuilt when next needed."""
         self._spectral = None
+        self._by_ray = None
 
     def _check_input(self, x: torch.Tensor) -> None:
         if x.dim() != 2 or x.shape[0] != self.n_vertices:
@@ -520,6 +562,25 @@ class TorchPatchOperator:
 # ---------------------------------------------------------------------------------------------
 
 
+#: The widest input for which ``"auto"`` forms patches (:func:`layer_algorithm`).
+PATCH_MAX_CHANNELS = 256
+
+
+def layer_algorithm(algorithm: str, in_channels: int) -> str:
+    """The algorithm a GC layer with ``in_channels`` inputs runs: ``"auto"`` is
+    ``"patch_fft"`` up to :data:`PATCH_MAX_CHANNELS` inputs and ``"spectral"`` beyond. The
+    patch algorithm's sparse product costs the patch operator's entries × in, the spectral
+    one's about 30 × (linked ring vertices) × out, several times more on FAUST; its dense
+    products cost about twice the spectral one's, and its patches hold V·Nρ·Nθ·in floats
+    (1.75 GB for FAUST's 795-d input). Both are exact; ``benches/timing/train_parts.py``
+    times a step with each."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    if algorithm != "auto":
+        return algorithm
+    return "patch_fft" if in_channels <= PATCH_MAX_CHANNELS else "spectral"
+
+
 class GeodesicConv(nn.Module):
     """Geodesic convolution over all Nθ filter rotations (Masci et al. 2015, eq. 2.13 of the
     thesis).
@@ -527,7 +588,8 @@ class GeodesicConv(nn.Module):
     Input x (V, in) float and a :class:`TorchPatchOperator`; output (V, out, Nθ) with
     out[v, o, r] = b[o] + Σ_{ρ,θ,c} W[o, c, ρ, θ] · P[v, ρ, (θ + r) mod Nθ, c], P the patches
     of x. Parameters: weight W (out, in, Nρ, Nθ), bias b (out,). ``algorithm`` is
-    ``"spectral"`` (default) or ``"patch_fft"`` (module docstring); both are exact.
+    ``"auto"`` (default: by the input's width, :func:`layer_algorithm`), ``"spectral"`` or
+    ``"patch_fft"`` (module docstring); all are exact.
     """
 
     def __init__(
@@ -537,14 +599,12 @@ class GeodesicConv(nn.Module):
         n_rho: int = 5,
         n_theta: int = 16,
         bias: bool = True,
-        algorithm: str = "spectral",
+        algorithm: str = "auto",
     ):
         super().__init__()
-        if algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
         self.in_channels, self.out_channels = int(in_channels), int(out_channels)
         self.n_rho, self.n_theta = int(n_rho), int(n_theta)
-        self.algorithm = algorithm
+        self.algorithm = layer_algorithm(algorithm, self.in_channels)
         self.weight = nn.Parameter(torch.empty(out_channels, in_channels, n_rho, n_theta))
         self.bias = nn.Parameter(torch.empty(out_channels)) if bias else None
         self._dft_cache: dict = {}
@@ -574,6 +634,19 @@ class GeodesicConv(nn.Module):
         return self._dft_cache[key]
 
     def forward(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
+        self.forward_checks(x, op)
+        out = self._rotations(x, op).permute(1, 2, 0)  # (V, out, Nθ), a view
+        return out if self.bias is None else out + self.bias[:, None]
+
+    def forward_max(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
+        """Angular max-pooling of :meth:`forward`, (V, out), without forming its (V, out, Nθ)
+        output: the max over the rotations, then the bias."""
+        self.forward_checks(x, op)
+        out = self._rotations(x, op).amax(dim=0)
+        return out if self.bias is None else out + self.bias
+
+    def forward_checks(self, x: torch.Tensor, op: TorchPatchOperator) -> None:
+        """A ValueError when x (V, in) and ``op`` do not fit this layer."""
         if (op.n_rho, op.n_theta) != (self.n_rho, self.n_theta):
             raise ValueError(
                 f"patch operator has n_rho={op.n_rho}, n_theta={op.n_theta}; this layer was "
@@ -585,11 +658,12 @@ class GeodesicConv(nn.Module):
             )
         if x.dtype != op.dtype and not torch.is_autocast_enabled(x.device.type):
             raise ValueError(f"input is {x.dtype}, the patch operator {op.dtype}")
+
+    def _rotations(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
+        """The output over every rotation before the bias, rotation-major: (Nθ, V, out)."""
         if self.algorithm == "spectral":
-            out = self._spectral(x, op)
-        else:
-            out = self._patch_fft(x, op)
-        return out if self.bias is None else out + self.bias[:, None]
+            return self._spectral(x, op)
+        return self._patch_fft(x, op)
 
     def _spectral(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
         spec = op.spectral()
@@ -602,18 +676,125 @@ class GeodesicConv(nn.Module):
         y = y.to(spec.dtype).permute(1, 2, 0, 3).reshape(T, R * V, n_out)  # (comp, ρ·V+u, out)
         spectrum = spectral_matmul(spec, y)  # (Nθ comps, V, out)
         out = idft @ spectrum.view(T, V * n_out)  # (Nθ rotations, V·out)
-        return out.view(T, V, n_out).permute(1, 2, 0)  # (V, out, Nθ), a view
+        return out.view(T, V, n_out)
 
     def _patch_fft(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
         V, n_in, n_out = op.n_vertices, self.in_channels, self.out_channels
         R, T = self.n_rho, self.n_theta
-        K = T // 2 + 1
-        p_hat = torch.fft.rfft(op.patches(x), dim=2)  # (V, Nρ, K, in)
-        w_hat = torch.fft.rfft(self.weight, dim=3)  # (out, in, Nρ, K)
-        a = p_hat.permute(2, 0, 1, 3).reshape(K, V, R * n_in)
-        b = w_hat.conj().permute(3, 2, 1, 0).reshape(K, R * n_in, n_out)
-        out_hat = torch.bmm(a, b).permute(1, 2, 0)  # (V, out, K)
-        return torch.fft.irfft(out_hat, n=T, dim=-1)
+        dft, idft = self._dft(x.dtype, x.device)
+        patches = op.patches_by_ray(x)  # (Nθ, V, Nρ, in), in the operator's dtype
+        # Components along θ by one dense product: (Nθ components, V, Nρ·in).
+        p_hat = _along_rays(dft.to(patches.dtype), patches.view(T, -1)).view(T, V, R * n_in)
+        w_hat = torch.einsum("ocrt,qt->qrco", self.weight, dft).reshape(T, R * n_in, n_out)
+        if torch.is_autocast_enabled(x.device.type):  # the dense products in bf16
+            half = torch.get_autocast_dtype(x.device.type)
+            p_hat, w_hat = p_hat.to(half), w_hat.to(half)
+        else:
+            p_hat = p_hat.to(w_hat.dtype)
+        spectrum = _FrequencyProducts.apply(p_hat, w_hat, T)  # (Nθ components, V, out)
+        out = idft.to(spectrum.dtype) @ spectrum.view(T, V * n_out)  # (Nθ rotations, V·out)
+        return out.view(T, V, n_out)
+
+
+#: Columns per product of :class:`_AlongRays`: an (Nθ, 131072) float32 block is 8 MB, within
+#: the L3 cache of a desktop or server CPU; one (16, 16) @ (16, 2.2 M) product over FAUST's
+#: patches at 64 channels streams through memory several times slower.
+_RAY_BLOCK = 131072
+
+
+class _AlongRays(torch.autograd.Function):
+    """F @ P for a fixed small F (K, Nθ) and P (Nθ, N), block of columns by block: the
+    transform along θ of ray-major patches. Differentiable in P."""
+
+    @staticmethod
+    def forward(ctx, f, p):
+        out = torch.empty(f.shape[0], p.shape[1], dtype=p.dtype, device=p.device)
+        with torch.autocast(p.device.type, enabled=False):
+            for i in range(0, p.shape[1], _RAY_BLOCK):
+                torch.mm(f, p[:, i : i + _RAY_BLOCK], out=out[:, i : i + _RAY_BLOCK])
+        ctx.f = f
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        f_t = ctx.f.t().contiguous()
+        grad = grad.contiguous()
+        d_p = torch.empty(f_t.shape[0], grad.shape[1], dtype=grad.dtype, device=grad.device)
+        with torch.autocast(grad.device.type, enabled=False):
+            for i in range(0, grad.shape[1], _RAY_BLOCK):
+                torch.mm(f_t, grad[:, i : i + _RAY_BLOCK], out=d_p[:, i : i + _RAY_BLOCK])
+        return None, d_p
+
+
+def _along_rays(f: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """F (K, Nθ) @ P (Nθ, N) by column blocks (:class:`_AlongRays`), differentiable in P."""
+    if p.device.type != "cpu":  # one product: GPUs have no cache to stay within
+        return f @ p
+    return _AlongRays.apply(f, p.contiguous())
+
+
+def _frequency_groups(n_theta: int) -> list[tuple[int, ...]]:
+    """The components of each frequency (order of :func:`_components`): (q,) for the
+    real-only frequencies 0 and Nθ/2, (q_re, q_im) for the others."""
+    groups = []
+    for q, (k, part) in enumerate(_components(n_theta)):
+        if part == "re" and (k == 0 or 2 * k == n_theta):
+            groups.append((q,))
+        elif part == "re":
+            groups.append((q, q + 1))
+    return groups
+
+
+class _FrequencyProducts(torch.autograd.Function):
+    """The per-frequency products of the patch algorithm: with P̂ the patches' components
+    along θ (Nθ, V, Nρ·in) and Ŵ the filters' (Nθ, Nρ·in, out), the output's components are
+    Re = P̂_re Ŵ_re + P̂_im Ŵ_im and Im = P̂_im Ŵ_re − P̂_re Ŵ_im per frequency (P̂ times
+    conj(Ŵ)), P̂_q Ŵ_q at the real-only frequencies: (Nθ, V, out). Every product writes
+    into its slice of the output or gradient, so nothing is copied or stacked."""
+
+    @staticmethod
+    def forward(ctx, p_hat, w_hat, n_theta):
+        T, V, _ = p_hat.shape
+        p_hat, w_hat = p_hat.contiguous(), w_hat.contiguous()
+        out = torch.empty(T, V, w_hat.shape[2], dtype=p_hat.dtype, device=p_hat.device)
+        groups = _frequency_groups(n_theta)
+        with torch.autocast(p_hat.device.type, enabled=False):
+            for g in groups:
+                if len(g) == 1:
+                    torch.mm(p_hat[g[0]], w_hat[g[0]], out=out[g[0]])
+                    continue
+                re, im = g
+                torch.mm(p_hat[re], w_hat[re], out=out[re]).addmm_(p_hat[im], w_hat[im])
+                torch.mm(p_hat[im], w_hat[re], out=out[im]).addmm_(p_hat[re], w_hat[im], alpha=-1)
+        ctx.save_for_backward(p_hat, w_hat)
+        ctx.groups = groups
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        p, w = ctx.saved_tensors
+        g = grad.contiguous()
+        d_p = torch.empty_like(p) if ctx.needs_input_grad[0] else None
+        d_w = torch.empty_like(w) if ctx.needs_input_grad[1] else None
+        with torch.autocast(p.device.type, enabled=False):
+            for grp in ctx.groups:
+                if len(grp) == 1:
+                    (q,) = grp
+                    if d_p is not None:
+                        torch.mm(g[q], w[q].t(), out=d_p[q])
+                    if d_w is not None:
+                        torch.mm(p[q].t(), g[q], out=d_w[q])
+                    continue
+                re, im = grp
+                if d_p is not None:
+                    torch.mm(g[re], w[re].t(), out=d_p[re]).addmm_(g[im], w[im].t(), alpha=-1)
+                    torch.mm(g[re], w[im].t(), out=d_p[im]).addmm_(g[im], w[re].t())
+                if d_w is not None:
+                    torch.mm(p[re].t(), g[re], out=d_w[re]).addmm_(p[im].t(), g[im])
+                    torch.mm(p[im].t(), g[re], out=d_w[im]).addmm_(p[re].t(), g[im], alpha=-1)
+        return d_p, d_w, None
 
 
 def angular_max_pool(x: torch.Tensor) -> torch.Tensor:
@@ -640,7 +821,7 @@ class CombinedGC(nn.Module):
         n_theta: int = 16,
         batch_norm: bool = True,
         relu: bool = True,
-        algorithm: str = "spectral",
+        algorithm: str = "auto",
     ):
         super().__init__()
         self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
@@ -649,5 +830,5 @@ class CombinedGC(nn.Module):
         self.relu = relu
 
     def forward(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
-        y = self.norm(angular_max_pool(self.conv(self.dropout(x), op)))
+        y = self.norm(self.conv.forward_max(self.dropout(x), op))
         return torch.relu(y) if self.relu else y

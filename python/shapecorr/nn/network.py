@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from shapecorr.nn.config import (
@@ -120,6 +121,62 @@ class ConcatLinear(nn.Module):
         return out
 
 
+#: Rows of one block of :class:`_LinearCrossEntropy`: 1024 × 6890 logits (FAUST) are 28 MB.
+LOSS_BLOCK = 1024
+
+
+class _LinearCrossEntropy(torch.autograd.Function):
+    """The mean cross-entropy of the logits Σ_i x_i @ W_iᵀ + b at ``labels``, and the number
+    of rows whose arg-max is the label, computed block of rows by block: each block's logits
+    are made, turned into their softmax gradient in place and multiplied back at once, so the
+    (rows, classes) logits never exist whole (190 MB on FAUST, written and read several
+    times by a logits → log-softmax → loss chain). The gradients are made in the forward and
+    scaled in the backward. Inputs: labels (N,) int64 all ≥ 0, bias (C,), then the n parts
+    x_i (N, d_i), then their weights W_i (C, d_i)."""
+
+    @staticmethod
+    def forward(ctx, labels, bias, *tensors):
+        n = len(tensors) // 2
+        xs, ws = tensors[:n], tensors[n:]
+        rows = labels.shape[0]
+        wants = ctx.needs_input_grad[2:]
+        d_xs = [torch.empty_like(x) if wants[i] else None for i, x in enumerate(xs)]
+        d_ws = [torch.zeros_like(w) if wants[n + i] else None for i, w in enumerate(ws)]
+        d_b = torch.zeros_like(bias)
+        total = torch.zeros((), dtype=torch.float64, device=bias.device)
+        correct = torch.zeros((), dtype=torch.int64, device=bias.device)
+        for r0 in range(0, rows, LOSS_BLOCK):
+            r1 = min(rows, r0 + LOSS_BLOCK)
+            y = labels[r0:r1]
+            logits = torch.addmm(bias, xs[0][r0:r1], ws[0].t())
+            for x, w in zip(xs[1:], ws[1:], strict=True):
+                logits.addmm_(x[r0:r1], w.t())
+            picked = logits.gather(1, y[:, None]).squeeze(1)
+            correct += (logits.argmax(1) == y).sum()
+            lse = torch.logsumexp(logits, 1)
+            total += (lse - picked).sum(dtype=torch.float64)
+            grad = logits.sub_(lse[:, None]).exp_()  # the softmax, in place
+            grad.scatter_add_(1, y[:, None], torch.full_like(picked[:, None], -1.0))
+            grad.div_(rows)
+            d_b += grad.sum(0)
+            for x, w, d_x, d_w in zip(xs, ws, d_xs, d_ws, strict=True):
+                if d_w is not None:
+                    d_w.addmm_(grad.t(), x[r0:r1])
+                if d_x is not None:
+                    torch.mm(grad, w, out=d_x[r0:r1])
+        ctx.grads = (d_b, d_xs, d_ws)
+        ctx.mark_non_differentiable(correct)
+        return (total / rows).to(bias.dtype), correct
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_loss, _):
+        d_b, d_xs, d_ws = ctx.grads
+        scale = grad_loss.to(d_b.dtype)
+        scaled = [None if g is None else g * scale for g in (*d_xs, *d_ws)]
+        return (None, d_b * scale, *scaled)
+
+
 class CorrespondenceNet(nn.Module):
     """The network of a :class:`NetworkConfig`: ``forward(x (V, in_dim), op) → logits
     (V, n_classes)``, x the selected descriptors, op the shape's
@@ -162,9 +219,10 @@ class CorrespondenceNet(nn.Module):
             gc_dims = [c.adjusted_linear] * len(c.gc_widths)
         head_dims = ([in_dim] + gc_dims) if c.concat else gc_dims[-1:]
         self.head_dropout = nn.Dropout(c.head_dropout) if c.head_dropout > 0 else None
-        if c.classifier_hidden is not None:
-            self.hidden = ConcatLinear(head_dims, c.classifier_hidden)
-            self.classifier = nn.Linear(c.classifier_hidden, n_classes)
+        hidden = c.classifier_hidden if c.classifier_hidden is not None else c.classifier_rank
+        if hidden is not None:
+            self.hidden = ConcatLinear(head_dims, hidden)
+            self.classifier = nn.Linear(hidden, n_classes)
         else:
             self.hidden = None
             self.classifier = ConcatLinear(head_dims, n_classes)
@@ -195,7 +253,12 @@ class CorrespondenceNet(nn.Module):
         self.input_shift.copy_(mean.to(self.input_shift.dtype))
         self.input_scale.copy_(std.to(self.input_scale.dtype))
 
-    def forward(self, x: torch.Tensor, op: TorchPatchOperator) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, op: TorchPatchOperator, labels: torch.Tensor | None = None):
+        """Logits (V, n_classes) for x (V, in_dim); with ``labels`` (V,) int64 (−1: unknown),
+        (mean cross-entropy over the known labels, #rows whose arg-max is the label)
+        instead, the logits never formed whole when the classifier is one linear layer and
+        autocast is off (:class:`_LinearCrossEntropy`; the same numbers as
+        ``F.cross_entropy`` on the logits, tested)."""
         if x.dim() != 2 or x.shape[1] != self.in_dim:
             raise ValueError(f"x must have shape (V, {self.in_dim}), got {tuple(x.shape)}")
         if x.shape[0] != op.n_vertices:
@@ -212,9 +275,31 @@ class CorrespondenceNet(nn.Module):
         parts = [x, *outputs] if self.config.concat else outputs[-1:]
         if self.head_dropout is not None:
             parts = [self.head_dropout(p) for p in parts]
+        if labels is not None:
+            return self._loss(parts, labels)
+        return self._logits(parts)
+
+    def _logits(self, parts: list[torch.Tensor]) -> torch.Tensor:
         if self.hidden is None:
             return self.classifier(parts)
-        return self.classifier(torch.relu(self.hidden(parts)))
+        h = self.hidden(parts)
+        return self.classifier(h if self.config.classifier_rank is not None else torch.relu(h))
+
+    def _loss(self, parts: list[torch.Tensor], labels: torch.Tensor):
+        known = torch.nonzero(labels >= 0).squeeze(1)
+        y = labels[known]
+        if self.hidden is not None or torch.is_autocast_enabled(labels.device.type):
+            logits = self._logits([p[known] for p in parts])
+            if logits.dtype in (torch.float16, torch.bfloat16):  # the softmax in float32
+                logits = logits.float()
+            correct = (logits.argmax(1) == y).sum()
+            return F.cross_entropy(logits, y), correct
+        rows = parts if known.numel() == labels.numel() else [p[known] for p in parts]
+        weights = list(self.classifier.weights)
+        if len(rows) > 2:  # the GC outputs as one block: one wide product instead of several
+            rows = [rows[0], torch.cat(rows[1:], 1)]
+            weights = [weights[0], torch.cat(weights[1:], 1)]
+        return _LinearCrossEntropy.apply(y, self.classifier.bias, *rows, *weights)
 
 
 def build_model(config: NetworkConfig, in_dim: int, n_classes: int) -> CorrespondenceNet:

@@ -169,8 +169,7 @@ class OperatorBudget:
     def after_use(self, shape: Shape) -> None:
         if id(shape) in self.kept:
             return
-        spec = shape.op._spectral
-        size = 0 if spec is None else spec.nbytes
+        size = shape.op.built_nbytes
         if shape.source is not None:
             size += shape.op.nbytes
         if self.used + size <= self.max_bytes:
@@ -188,13 +187,9 @@ def step_loss(model, shape: Shape, precision: str = "fp32") -> tuple[torch.Tenso
     the sparse patch products and the loss in float32); ``"fp32"`` runs it in float32.
     """
     op = shape.operator()
-    with autocast(shape.x.device, precision):
-        logits = model(shape.x, op)
-    logits = logits.float()  # the softmax over thousands of classes in float32
-    known = shape.labels >= 0
-    loss = F.cross_entropy(logits[known], shape.labels[known])
-    correct = int((logits[known].argmax(dim=1) == shape.labels[known]).sum())
-    return loss, correct, int(known.sum())
+    with autocast(shape.x.device, precision):  # the softmax over thousands of classes in fp32
+        loss, correct = model(shape.x, op, shape.labels)
+    return loss, int(correct), int((shape.labels >= 0).sum())
 
 
 @torch.no_grad()
@@ -612,7 +607,7 @@ def _resumable(
     else a ValueError says why not."""
     _upgrade_header(ckpt)
     trained_with = TrainConfig(**ckpt["train"])
-    if ckpt["network"] != asdict(network) or not _can_continue(
+    if not _same_network(ckpt["network"], network) or not _can_continue(
         trained_with, training, ckpt["epoch"] + 1
     ):
         raise ValueError(
@@ -666,8 +661,18 @@ def _upgrade_header(ckpt: dict) -> None:
     """Fill in, in place, network and training fields that checkpoints from before they
     existed lack, with the value that those checkpoints were trained with."""
     ckpt["network"].setdefault("input_norm", "none")
+    ckpt["network"].setdefault("classifier_rank", None)
     ckpt["train"].setdefault("lr_milestones", ())
     ckpt["train"].setdefault("lr_gamma", 0.1)
+
+
+def _same_network(saved: dict, network: NetworkConfig) -> bool:
+    """Whether a checkpoint's network fields describe ``network``; how its GC layers are
+    evaluated (``gc_algorithm``) may differ, all algorithms being the same function."""
+    ours = asdict(network)
+    return {k: v for k, v in saved.items() if k != "gc_algorithm"} == {
+        k: v for k, v in ours.items() if k != "gc_algorithm"
+    }
 
 
 def _can_continue(old: TrainConfig, new: TrainConfig, trained: int) -> bool:
