@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import os
 import platform
+import statistics
+import time
 from pathlib import Path
 
 import shapecorr_rs as sc
@@ -63,3 +65,14 @@ def write_json(doc: dict, dest: str) -> None:
         print(text)
     else:
         Path(dest).write_text(text + "\n")
+
+
+def timed(fn, repeat: int) -> float:
+    """Median seconds of ``repeat`` calls of ``fn`` after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)

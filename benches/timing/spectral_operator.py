@@ -18,9 +18,7 @@ repeats after one warm-up call.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,17 +27,17 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "python"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
-from common import load, machine_info, write_json
+from common import load, machine_info, timed, write_json
 
 from shapecorr.nn.layers import (  # noqa: E402
     SpectralPatchOperator,
     _components,
-    _csr_to_torch,
     _transpose_csr,
     real_dft_matrix,
     sparse_matmul,
     spectral_matmul,
 )
+from shapecorr_rs.patch import csr_to_torch  # noqa: E402
 
 
 def flat_spectral_operator(m: sp.csr_array, n_rho: int, n_theta: int):
@@ -79,7 +77,7 @@ def flat_spectral_operator(m: sp.csr_array, n_rho: int, n_theta: int):
         (np.concatenate(data), np.concatenate(indices), indptr.astype(np.int32)),
         shape=(T * n_vertices, n_vertices * R * T),
     )
-    return _csr_to_torch(g), _csr_to_torch(_transpose_csr(g))
+    return csr_to_torch(g), csr_to_torch(_transpose_csr(g))
 
 
 def nbytes(*tensors: torch.Tensor) -> int:
@@ -88,16 +86,6 @@ def nbytes(*tensors: torch.Tensor) -> int:
         for a in (t.crow_indices(), t.col_indices(), t.values()):
             total += a.numel() * a.element_size()
     return total
-
-
-def timed(fn, repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def run_radius(mesh, radius: float, channels: list[int], repeat: int) -> dict:

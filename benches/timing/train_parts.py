@@ -27,8 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -40,20 +38,9 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
-from common import write_json
+from common import machine_info, timed, write_json
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-def timed(fn, repeat: int) -> float:
-    """Median seconds of ``repeat`` calls after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def peak_gflops(repeat: int) -> float:
@@ -263,10 +250,12 @@ def main() -> None:
     load = os.getloadavg()[0]
     configs = (("old", args.old, args.old_loss), ("new", args.new, args.new_loss))
     sides = {name: child(args, "parts", cfg, loss) for name, cfg, loss in configs}
-    cpu = platform.processor() or platform.machine()
-    machine = f"{platform.node()} {cpu}, {os.cpu_count()} CPUs"
+    machine = machine_info()
     threads = sides["old"]["threads"]
-    print(f"cache {args.cache}; {machine}; torch threads {threads}; load {load:.2f}")
+    print(
+        f"cache {args.cache}; {machine['cpu_model']}, {machine['nproc']} cores; torch threads "
+        f"{threads}; load {load:.2f}"
+    )
     for name, r in sides.items():
         peak = r["peak_gflops"]
         algos = ", ".join(r["gc_algorithms"])
