@@ -397,9 +397,9 @@ class TorchPatchOperator:
     matrix: (V·Nρ·Nθ, V) sparse CSR float32 (float64 for checks); row ``v*Nρ*Nθ + ρ*Nθ + θ``
         is ring ρ, ray θ of the disk around vertex v.
     matrix_t: (V, V·Nρ·Nθ) sparse CSR, its transpose, for the backward of :meth:`patches`;
-        built on first use and kept (a GC layer's default spectral algorithm never needs it,
-        which saves the operator's size again on every shape: 18 MB on FAUST at 1 %, 74 MB at
-        3 %).
+        built on first use and kept (no GC algorithm needs it: the spectral one has its own
+        transposes, the patch one the ray-major copies of :meth:`patches_by_ray`; which saves
+        the operator's size again on every shape: 18 MB on FAUST at 1 %, 74 MB at 3 %).
     The spectral form used by ``GeodesicConv(algorithm="spectral")`` is built on first use and
     kept (:meth:`spectral`; 74 MB on FAUST at 1 %); :meth:`release_spectral` drops
     it, e.g. when a trainer cannot hold it for every training shape.
