@@ -7,6 +7,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import time
 from pathlib import Path
 
@@ -76,3 +77,11 @@ def timed(fn, repeat: int) -> float:
         fn()
         times.append(time.perf_counter() - t)
     return statistics.median(times)
+
+
+def child_json(cmd: list[str], env: dict[str, str] | None = None) -> dict:
+    """Run ``cmd`` (a bench re-invoking itself for one side, in its own process so that each
+    side reports its own peak memory and threads) and return the JSON object its last line
+    of standard output holds; a failing child raises CalledProcessError."""
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
+    return json.loads(out.stdout.strip().splitlines()[-1])

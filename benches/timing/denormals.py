@@ -24,13 +24,12 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
-from common import machine_info, write_json
+from common import child_json, machine_info, write_json
 
 
 def run_side(args) -> dict:
@@ -116,8 +115,7 @@ def run_child(args, side: str) -> dict:
     cmd += ["--run", args.run, "--sample", args.sample, "--repeat", str(args.repeat)]
     if args.threads:
         cmd += ["--threads", str(args.threads)]
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return child_json(cmd)
 
 
 def main() -> None:

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -38,7 +37,7 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
-from common import machine_info, timed, write_json
+from common import child_json, machine_info, timed, write_json
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -211,8 +210,7 @@ def child(args, what: str, config: str, loss_mode: str) -> dict:
     cmd += ["--repeat", str(args.repeat)]
     if args.threads:
         cmd += ["--threads", str(args.threads)]
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return child_json(cmd)
 
 
 def main() -> None:

@@ -41,7 +41,6 @@ import os
 import platform
 import resource
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -54,6 +53,7 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benches/common.py
 from common import (
     FAUST_REL,
+    child_json,
     data_root,
     write_json,
 )
@@ -309,8 +309,7 @@ def run_child(args, side: str, env: dict[str, str] | None = None) -> dict:
     if args.layers:
         cmd.append("--layers")
     child_env = {**os.environ, **(env or {})}
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=child_env)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return child_json(cmd, child_env)
 
 
 def main() -> None:
